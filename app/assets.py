@@ -1,0 +1,125 @@
+"""Robot drawing assets: URDF meshes merged per link, expressed in the link frame.
+
+The app draws what the URDF describes; it never builds geometry of its own. Visual meshes come
+from the URDF ``<visual>`` tags (read by Pinocchio, loaded by trimesh). The estimator's collision
+geometry comes from ``robot.collision.link_meshes()`` and is drawn as a toggleable layer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class LinkMesh:
+    """One link's drawable mesh.
+
+    Attributes:
+        link: URDF link name.
+        vertices_link: (V, 3) vertex positions in the link frame [m], float32.
+        faces: (F, 3) triangle indices, uint32, counter-clockwise seen from outside.
+        color: RGB 0-255.
+    """
+
+    link: str
+    vertices_link: np.ndarray
+    faces: np.ndarray
+    color: tuple[int, int, int]
+
+
+def _primitive_mesh(geometry) -> trimesh.Trimesh | None:
+    """Tessellate a coal primitive (box, cylinder, sphere, capsule) centred at its origin."""
+    kind = type(geometry).__name__
+    if kind == "Box":
+        return trimesh.creation.box(extents=2.0 * np.asarray(geometry.halfSide))
+    if kind == "Cylinder":
+        return trimesh.creation.cylinder(
+            radius=geometry.radius, height=2.0 * geometry.halfLength, sections=24
+        )
+    if kind == "Sphere":
+        return trimesh.creation.icosphere(subdivisions=2, radius=geometry.radius)
+    if kind == "Capsule":
+        return trimesh.creation.capsule(
+            radius=geometry.radius, height=2.0 * geometry.halfLength, count=[16, 16]
+        )
+    return None
+
+
+def _geometry_mesh(obj) -> trimesh.Trimesh | None:
+    path = obj.meshPath
+    if path and os.path.exists(path):
+        loaded = trimesh.load(path, force="mesh", process=False)
+        mesh = trimesh.Trimesh(vertices=loaded.vertices, faces=loaded.faces, process=False)
+        scale = np.asarray(obj.meshScale, dtype=float)
+        mesh.vertices = mesh.vertices * scale
+        if np.prod(scale) < 0.0:  # a mirror scale turns the triangles inside out
+            mesh.faces = mesh.faces[:, ::-1]
+        return mesh
+    return _primitive_mesh(obj.geometry)
+
+
+def _color_of(obj) -> tuple[int, int, int]:
+    rgba = np.asarray(obj.meshColor, dtype=float)
+    if rgba.shape == (4,) and rgba[:3].max() > 0.0 and not np.allclose(rgba[:3], 0.9):
+        return tuple(int(round(255 * c)) for c in np.clip(rgba[:3], 0, 1))
+    return (180, 184, 190)
+
+
+@functools.lru_cache(maxsize=4)
+def load_urdf_meshes(
+    urdf_path: str, package_dirs: tuple[str, ...], kind: str = "visual"
+) -> dict[str, LinkMesh]:
+    """Load the URDF visual (or collision) meshes merged per link, in each link's frame.
+
+    Args:
+        urdf_path: URDF file.
+        package_dirs: directories that hold the ``package://`` roots.
+        kind: "visual" or "collision" (the raw URDF collision meshes, not hulls).
+
+    Returns:
+        Link name -> LinkMesh, for every link that has a visual.
+    """
+    model = pin.buildModelFromUrdf(urdf_path, pin.JointModelFreeFlyer())
+    gtype = pin.GeometryType.VISUAL if kind == "visual" else pin.GeometryType.COLLISION
+    visual = pin.buildGeomFromUrdf(model, urdf_path, gtype, package_dirs=list(package_dirs))
+    pieces: dict[str, list[trimesh.Trimesh]] = {}
+    colors: dict[str, tuple[int, int, int]] = {}
+    for obj in visual.geometryObjects:
+        mesh = _geometry_mesh(obj)
+        if mesh is None:
+            continue
+        frame = model.frames[obj.parentFrame]
+        # Geometry placement is given in the parent joint frame; re-express it in the link frame.
+        link_from_piece = frame.placement.inverse() * obj.placement
+        mesh.apply_transform(link_from_piece.homogeneous)
+        pieces.setdefault(frame.name, []).append(mesh)
+        colors.setdefault(frame.name, _color_of(obj))
+    out: dict[str, LinkMesh] = {}
+    for link, meshes in pieces.items():
+        merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+        out[link] = LinkMesh(
+            link=link,
+            vertices_link=np.ascontiguousarray(merged.vertices, dtype=np.float32),
+            faces=np.ascontiguousarray(merged.faces, dtype=np.uint32),
+            color=colors[link],
+        )
+    return out
+
+
+def meshes_from_trimesh(meshes: dict[str, trimesh.Trimesh]) -> dict[str, LinkMesh]:
+    """Wrap a dict of link-frame trimesh meshes (e.g. the estimator's collision hulls)."""
+    return {
+        link: LinkMesh(
+            link=link,
+            vertices_link=np.ascontiguousarray(m.vertices, dtype=np.float32),
+            faces=np.ascontiguousarray(m.faces, dtype=np.uint32),
+            color=(120, 200, 120),
+        )
+        for link, m in meshes.items()
+    }

@@ -1,0 +1,281 @@
+"""Thin adapter between the app and the `scenes` simulation + `estimator` library.
+
+The app holds no physics or estimation math: `SimBackend` only calls `scenes.Simulation` and
+`estimator.Estimator` and reshapes their outputs for drawing. It is used only from the simulation
+thread. `StandInBackend` is a kinematic placeholder (robot standing still, pushes recorded but not
+simulated, no estimate) used only when `scenes`/`estimator` cannot be imported, so the UI can be
+exercised on its own; the page says so in its status line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import os
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from app.interaction import PushCommand
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class BackendConfig:
+    """What to simulate.
+
+    Attributes:
+        robot: "talos" | "g1" | URDF path.
+        mode: "standing" | "floating" | "fixed".
+        sensors: F/T layout "none" | "distal" | "paper".
+        observer_gain: momentum observer gain K_O [1/s].
+        threshold_scale: multiplier on the estimator's default detection thresholds.
+        noise_scale: multiplier on the simulation's default sensor noise (0 = noise free).
+        dt: physics and estimator step [s].
+        seed: random seed for noise.
+    """
+
+    robot: str = "talos"
+    mode: str = "standing"
+    sensors: str = "paper"
+    observer_gain: float = 500.0
+    threshold_scale: float = 1.0
+    noise_scale: float = 0.0
+    dt: float = 1e-3
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrueContactView:
+    """A true contact for drawing: link, point_world (3,) [m], force_world (3,) [N], kind."""
+
+    link: str
+    point_world: np.ndarray
+    force_world: np.ndarray
+    kind: str
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SensorView:
+    """An F/T sensor for drawing: name, link, placement in the link frame (4x4)."""
+
+    name: str
+    link: str
+    link_from_sensor: np.ndarray
+
+
+def example_robot_data_root() -> str:
+    """Directory that holds ``example-robot-data/`` (the package:// root)."""
+    here = os.path.dirname(np.__file__)
+    site = os.path.dirname(here)
+    hits = glob.glob(os.path.join(site, "cmeel.prefix", "share", "example-robot-data"))
+    if not hits:
+        raise FileNotFoundError("example-robot-data not found under " + site)
+    return os.path.dirname(hits[0])
+
+
+_URDFS = {
+    "talos": "example-robot-data/robots/talos_data/robots/talos_reduced.urdf",
+    "g1": "example-robot-data/robots/g1_description/urdf/g1_29dof_rev_1_0.urdf",
+}
+
+
+class _StandInRobot:
+    """Just enough of estimator.RobotModel for drawing (name, model, links, URDF)."""
+
+    def __init__(self, name: str):
+        root = example_robot_data_root()
+        self.name = name
+        self.urdf_path = name if name.endswith(".urdf") else os.path.join(root, _URDFS[name])
+        self.package_dirs = (root,)
+        self.model = pin.buildModelFromUrdf(self.urdf_path, pin.JointModelFreeFlyer())
+        self.link_names = tuple(f.name for f in self.model.frames if f.type == pin.FrameType.BODY)
+        self.base_link = self.link_names[0]
+        self.sensors = ()
+        self.collision = None
+        self.nq, self.nv = self.model.nq, self.model.nv
+
+
+class StandInBackend:
+    """Kinematic placeholder: the robot stands still in its neutral pose; pushes are recorded."""
+
+    is_stand_in = True
+
+    def __init__(self, config: BackendConfig):
+        self.config = config
+        self.robot = _StandInRobot(config.robot)
+        self.dt = config.dt
+        self.time = 0.0
+        self._pushes: dict[int, tuple[PushCommand, float]] = {}
+        self._next_id = 0
+        self._q = pin.neutral(self.robot.model)
+        self._q[2] = 1.02 if config.robot == "talos" else 0.78
+        self.fallen = False
+        self.estimate = None
+
+    def step(self) -> None:
+        self.time += self.dt
+        for pid, (cmd, t0) in list(self._pushes.items()):
+            if cmd.duration_s is not None and self.time - t0 >= cmd.duration_s:
+                del self._pushes[pid]
+
+    def add_push(self, cmd: PushCommand) -> int:
+        pid = self._next_id
+        self._next_id += 1
+        self._pushes[pid] = (cmd, self.time)
+        return pid
+
+    def remove_push(self, pid: int) -> None:
+        self._pushes.pop(pid, None)
+
+    def clear_pushes(self) -> None:
+        self._pushes.clear()
+
+    def active_push_ids(self) -> set[int]:
+        return set(self._pushes)
+
+    def reset(self) -> None:
+        self.time = 0.0
+        self._pushes.clear()
+
+    def ray_cast(self, origin, direction):
+        return None, None
+
+    def draw_q(self) -> np.ndarray:
+        return self._q.copy()
+
+    def true_contacts(self) -> list[TrueContactView]:
+        return [
+            TrueContactView(
+                link=c.link,
+                point_world=np.asarray(c.point_world),
+                force_world=np.asarray(c.force_world),
+                kind="push",
+            )
+            for c, _ in self._pushes.values()
+        ]
+
+    def sensors(self) -> list[SensorView]:
+        return []
+
+    def status_note(self) -> str:
+        return "stand-in: scenes/estimator not available, robot is not simulated"
+
+
+class SimBackend:
+    """scenes.Simulation + estimator.Estimator, stepped together at dt."""
+
+    is_stand_in = False
+
+    def __init__(self, config: BackendConfig):
+        import estimator
+        import scenes
+
+        self.config = config
+        self.sim = scenes.Simulation(
+            scenes.SimConfig(
+                robot=config.robot,
+                mode=config.mode,
+                sensors=config.sensors,
+                dt=config.dt,
+                seed=config.seed,
+            )
+        )
+        self.robot = self.sim.robot
+        self.estimator = estimator.Estimator(
+            self.robot, estimator.EstimatorConfig(dt=config.dt, observer_gain=config.observer_gain)
+        )
+        self.dt = config.dt
+        self.estimate: Any = None
+        self._push_ids: set[int] = set()
+
+    @property
+    def time(self) -> float:
+        return float(self.sim.time)
+
+    @property
+    def fallen(self) -> bool:
+        return bool(self.sim.fallen)
+
+    def step(self) -> None:
+        self.sim.step()
+        self.estimate = self.estimator.step(self.sim.measurement())
+
+    def add_push(self, cmd: PushCommand) -> int:
+        import scenes
+
+        pid = self.sim.add_push(
+            scenes.Push(
+                link=cmd.link,
+                point_world=cmd.point_world,
+                force_world=cmd.force_world,
+                profile=cmd.profile,
+                start=None,
+                duration=cmd.duration_s,
+            )
+        )
+        self._push_ids.add(pid)
+        return pid
+
+    def remove_push(self, pid: int) -> None:
+        if pid in self._push_ids:
+            self.sim.remove_push(pid)
+            self._push_ids.discard(pid)
+
+    def clear_pushes(self) -> None:
+        self.sim.clear_pushes()
+        self._push_ids.clear()
+
+    def active_push_ids(self) -> set[int]:
+        return set(self._push_ids)
+
+    def reset(self) -> None:
+        self.sim.reset()
+        self._push_ids.clear()
+        import estimator
+
+        self.estimator = estimator.Estimator(
+            self.robot,
+            estimator.EstimatorConfig(dt=self.config.dt, observer_gain=self.config.observer_gain),
+        )
+        self.estimate = None
+
+    def ray_cast(self, origin, direction):
+        return self.sim.ray_cast(np.asarray(origin, float), np.asarray(direction, float))
+
+    def draw_q(self) -> np.ndarray:
+        return np.asarray(self.sim.measurement().q, dtype=float).copy()
+
+    def true_contacts(self) -> list[TrueContactView]:
+        truth = self.sim.truth()
+        return [
+            TrueContactView(
+                link=c.link,
+                point_world=np.asarray(c.point_world, float),
+                force_world=np.asarray(c.wrench_world, float)[:3],
+                kind=c.kind,
+            )
+            for c in truth.contacts
+        ]
+
+    def sensors(self) -> list[SensorView]:
+        return [
+            SensorView(name=s.name, link=s.link, link_from_sensor=s.placement_link.homogeneous)
+            for s in self.robot.sensors
+        ]
+
+    def status_note(self) -> str:
+        return ""
+
+
+def make_backend(config: BackendConfig):
+    """The real backend when `scenes` and `estimator` provide their API, else the stand-in."""
+    try:
+        import estimator
+        import scenes
+
+        if hasattr(scenes, "Simulation") and hasattr(estimator, "Estimator"):
+            return SimBackend(config)
+    except ImportError:
+        pass
+    return StandInBackend(config)

@@ -1,0 +1,69 @@
+"""Argument parsing for ``python -m app``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from app.backend import BackendConfig
+
+
+def _serve(args) -> int:
+    from app.server import App, run_forever
+
+    cfg = BackendConfig(
+        robot=args.robot, mode=args.mode, sensors=args.sensors, observer_gain=args.observer_gain
+    )
+    app = App(cfg, host=args.host, port=args.port, scenario=args.scene, verbose=False)
+    run_forever(app)
+    return 0
+
+
+def _export(args) -> int:
+    from app.export import export_scenario
+
+    path, info = export_scenario(args.scene, args.out, fps=args.fps)
+    print(f"wrote {path} ({info})")
+    return 0
+
+
+def _soak(args) -> int:
+    from app.soak import run_soak
+
+    report = run_soak(minutes=args.minutes, robot=args.robot, port=args.port)
+    print(report.text())
+    return 0 if report.passed else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m app",
+        description="Click a simulated humanoid in the browser and watch the estimator find the "
+        "contact. Default: TALOS standing, 'paper' F/T layout, K_O = 500, on 127.0.0.1:8080.",
+    )
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--robot", default="talos", help="talos | g1 | path/to/robot.urdf")
+    p.add_argument("--mode", default="standing", choices=["standing", "floating", "fixed"])
+    p.add_argument("--sensors", default="paper", choices=["none", "distal", "paper"])
+    p.add_argument("--observer-gain", type=float, default=500.0)
+    p.add_argument("--scene", default=None, help="scenario TOML file to start with")
+    sub = p.add_subparsers(dest="command")
+    e = sub.add_parser("export", help="render a scenario headless into a self-contained HTML demo")
+    e.add_argument("scene", help="scenario TOML file")
+    e.add_argument("out", help="output .html")
+    e.add_argument("--fps", type=float, default=30.0)
+    s = sub.add_parser("soak", help="random pushes from a scripted client; reports memory and RTF")
+    s.add_argument("--minutes", type=float, default=30.0)
+    s.add_argument("--robot", default="talos")
+    s.add_argument("--port", type=int, default=8090)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if args.command == "export":
+        return _export(args)
+    if args.command == "soak":
+        return _soak(args)
+    return _serve(args)

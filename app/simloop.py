@@ -1,0 +1,491 @@
+"""The simulation thread: the only owner of the simulation (and thus of MjData).
+
+GUI callbacks put `app.requests` objects on `SimLoop.requests`; this thread drains them between
+physics steps, steps simulation + estimator at dt in real time (or slower), and publishes an
+immutable `Frame` at `publish_hz` for the drawing thread.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import queue
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+from app import requests as rq
+from app.backend import BackendConfig, SensorView, TrueContactView, make_backend
+from app.interaction import PushCommand, PushSettings, click_push, drag_force, pick_hit
+from app.metrics import ContactScore, score_push
+from app.picking import nearest_surface_point, pick
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PushView:
+    """A push the app applied: id, link, point_world (3,) [m], force_world (3,) [N], origin."""
+
+    pid: int
+    link: str
+    point_world: np.ndarray
+    force_world: np.ndarray
+    origin: str  # "click" | "drag" | "scenario" | "api"
+    client_id: int
+    t_start: float
+    t_end: float | None
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Frame:
+    """Everything the drawing thread needs, copied out of the simulation thread.
+
+    Attributes:
+        seq: publish counter.
+        generation: increments when the robot/simulation is rebuilt.
+        t: simulated time [s].
+        rtf: simulated seconds per wall second over the last ~1 s.
+        speed: requested slow-motion factor.
+        paused, fallen: states.
+        note: backend note (stand-in warning) or the last error.
+        robot_name: robot key.
+        link_poses_world: link -> (4, 4) homogeneous pose in the world [m].
+        true_contacts: true contacts (pushes and environment contacts).
+        pushes: pushes applied by the app that are still acting.
+        estimate: the estimator's latest Estimate (or None).
+        sensors_world: sensor name -> (4, 4) pose of the sensor frame in the world.
+        scores: metrics per active push.
+        step_cost_us: mean wall cost of one sim+estimator step [us].
+        last_event: human-readable result of the last request (e.g. "push on arm_left_4_link").
+    """
+
+    seq: int
+    generation: int
+    t: float
+    rtf: float
+    speed: float
+    paused: bool
+    fallen: bool
+    note: str
+    robot_name: str
+    link_poses_world: dict[str, np.ndarray]
+    true_contacts: list[TrueContactView]
+    pushes: list[PushView]
+    estimate: Any
+    sensors_world: dict[str, np.ndarray]
+    scores: list[ContactScore]
+    step_cost_us: float
+    last_event: str
+    config: BackendConfig
+
+
+class SimLoop:
+    """Owns the backend; steps it in real time in its own thread."""
+
+    def __init__(
+        self,
+        config: BackendConfig | None = None,
+        *,
+        publish_hz: float = 50.0,
+        backend_factory: Callable[[BackendConfig], Any] = make_backend,
+        realtime: bool = True,
+    ):
+        self.config = config or BackendConfig()
+        self.publish_hz = publish_hz
+        self.realtime = realtime
+        self.requests: queue.Queue = queue.Queue()
+        self._factory = backend_factory
+        self._frame: Frame | None = None
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._listeners: list[Callable[[str, Any], None]] = []
+        # Simulation-thread state (never read from other threads).
+        self._backend: Any = None
+        self._generation = 0
+        self._seq = 0
+        self._paused = False
+        self._speed = 1.0
+        self._settings = PushSettings()
+        self._pushes: dict[int, PushView] = {}
+        self._drags: dict[int, int] = {}  # client id -> push id
+        self._detect_time: dict[int, float] = {}
+        self._last_event = ""
+        self._error = ""
+        self._pick_meshes: dict[str, trimesh.Trimesh] = {}
+        self._pin_data = None
+        self._rtf_window: collections.deque = collections.deque(maxlen=64)
+        self._cost_window: collections.deque = collections.deque(maxlen=64)
+        self._scenario_events: list[tuple[float, PushCommand]] = []
+        self.stats = {"steps": 0, "frames": 0, "requests": 0}
+
+    # ---- public, thread-safe -------------------------------------------------------------
+    def start(self, timeout: float = 120.0) -> None:
+        self._thread = threading.Thread(target=self._run, name="sim-thread", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise RuntimeError("simulation thread did not start")
+        if self._error and self._frame is None:
+            raise RuntimeError(self._error)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+    def submit(self, request: rq.Request) -> None:
+        """Queue a request for the simulation thread (safe from any thread)."""
+        self.requests.put(request)
+
+    def latest(self) -> Frame | None:
+        return self._frame
+
+    def wait_frame(self, after_seq: int, timeout: float = 1.0) -> Frame | None:
+        """Block until a frame newer than after_seq is published (or timeout)."""
+        with self._cond:
+            self._cond.wait_for(
+                lambda: self._frame is not None and self._frame.seq > after_seq, timeout
+            )
+            return self._frame
+
+    def add_listener(self, fn: Callable[[str, Any], None]) -> None:
+        """fn(kind, payload) is called from the sim thread, e.g. ("rebuilt", robot)."""
+        self._listeners.append(fn)
+
+    @property
+    def robot(self):
+        return None if self._backend is None else self._backend.robot
+
+    # ---- simulation thread ---------------------------------------------------------------
+    def _build(self, config: BackendConfig) -> None:
+        backend = self._factory(config)
+        self._backend = backend
+        self.config = config
+        self._generation += 1
+        self._pushes.clear()
+        self._drags.clear()
+        self._detect_time.clear()
+        self._scenario_events.clear()
+        robot = backend.robot
+        self._pin_data = robot.model.createData()
+        self._pick_meshes = {}
+        collision = getattr(robot, "collision", None)
+        if collision is not None and hasattr(collision, "link_meshes"):
+            self._pick_meshes = dict(collision.link_meshes())
+        else:
+            from app.assets import load_urdf_meshes
+
+            raw = load_urdf_meshes(robot.urdf_path, tuple(robot.package_dirs), "collision")
+            self._pick_meshes = {
+                k: trimesh.Trimesh(v.vertices_link, v.faces, process=False) for k, v in raw.items()
+            }
+        for fn in self._listeners:
+            fn("rebuilt", robot)
+
+    def _run(self) -> None:
+        try:
+            self._build(self.config)
+        except Exception:
+            self._error = traceback.format_exc()
+            log.error(self._error)
+            self._ready.set()
+            return
+        self._publish()
+        self._ready.set()
+        dt = self._backend.dt
+        wall_ref = time.perf_counter()
+        steps_ref = 0
+        next_pub = wall_ref
+        while not self._stop.is_set():
+            if self._drain():
+                wall_ref, steps_ref = time.perf_counter(), 0
+                dt = self._backend.dt
+            now = time.perf_counter()
+            if self._paused or self._backend.fallen and False:
+                due = 0
+                wall_ref, steps_ref = now, 0
+            elif self.realtime:
+                due = int((now - wall_ref) * self._speed / dt) - steps_ref
+                if due > 200:  # more than 0.2 s behind: give up catching up, re-anchor
+                    wall_ref, steps_ref = now - 200 * dt / self._speed, 0
+                    due = 200
+                due = min(due, 20)
+            else:
+                due = 20
+            if due > 0:
+                t0 = time.perf_counter()
+                for _ in range(due):
+                    self._step_once()
+                steps_ref += due
+                self._cost_window.append(((time.perf_counter() - t0) / due) * 1e6)
+            now = time.perf_counter()
+            if now >= next_pub:
+                self._publish()
+                next_pub = max(next_pub + 1.0 / self.publish_hz, now)
+            elif due <= 0:
+                wait = min(next_pub - now, dt / self._speed)
+                time.sleep(max(wait, 0.0002))
+
+    def _step_once(self) -> None:
+        b = self._backend
+        t = b.time
+        while self._scenario_events and self._scenario_events[0][0] <= t + 1e-12:
+            _, cmd = self._scenario_events.pop(0)
+            self._add_push(cmd, origin="scenario", client_id=-1)
+        try:
+            b.step()
+        except Exception:
+            self._error = "simulation step failed:\n" + traceback.format_exc(limit=3)
+            log.error(self._error)
+            self._paused = True
+            return
+        self.stats["steps"] += 1
+        t = b.time
+        for pid, pv in list(self._pushes.items()):
+            if pv.t_end is not None and t >= pv.t_end:
+                self._pushes.pop(pid, None)
+                b.remove_push(pid)
+        est = b.estimate
+        if est is not None and getattr(est, "detected", False):
+            for pid, pv in self._pushes.items():
+                if pid not in self._detect_time and t >= pv.t_start:
+                    self._detect_time[pid] = t - pv.t_start
+
+    def _add_push(self, cmd: PushCommand, *, origin: str, client_id: int) -> int:
+        b = self._backend
+        pid = b.add_push(cmd)
+        t0 = b.time
+        self._pushes[pid] = PushView(
+            pid=pid,
+            link=cmd.link,
+            point_world=np.asarray(cmd.point_world, float),
+            force_world=np.asarray(cmd.force_world, float),
+            origin=origin,
+            client_id=client_id,
+            t_start=t0,
+            t_end=None if cmd.duration_s is None else t0 + cmd.duration_s,
+        )
+        return pid
+
+    def _remove_push(self, pid: int) -> None:
+        self._pushes.pop(pid, None)
+        self._detect_time.pop(pid, None)
+        self._backend.remove_push(pid)
+
+    def _poses(self) -> dict[str, np.ndarray]:
+        robot = self._backend.robot
+        model = robot.model
+        q = self._backend.draw_q()
+        pin.framesForwardKinematics(model, self._pin_data, q)
+        out = {}
+        for i, f in enumerate(model.frames):
+            if f.type == pin.FrameType.BODY:
+                out[f.name] = self._pin_data.oMf[i].homogeneous.copy()
+        return out
+
+    def _resolve_click(self, req: rq.ClickPush) -> tuple[str | None, np.ndarray | None]:
+        link, point = self._backend.ray_cast(req.ray_origin_world, req.ray_direction_world)
+        if link is not None and link not in self._pick_meshes and link not in self._link_set():
+            link = None
+        fallback = None
+        if link is None and req.clicked_link is not None:
+            poses = self._poses()
+            own, own_pt = pick(
+                self._pick_meshes, poses, req.ray_origin_world, req.ray_direction_world
+            )
+            if own is not None:
+                return own, own_pt
+            mesh = self._pick_meshes.get(req.clicked_link)
+            if mesh is not None and req.clicked_link in poses:
+                fallback = nearest_surface_point(
+                    mesh, poses[req.clicked_link], req.ray_origin_world, req.ray_direction_world
+                )
+        return pick_hit(req.clicked_link, link, point, fallback)
+
+    def _link_set(self) -> set[str]:
+        return set(self._backend.robot.link_names)
+
+    def _drain(self) -> bool:
+        """Apply queued requests; returns True if the simulation was rebuilt or reset."""
+        rebuilt = False
+        while True:
+            try:
+                req = self.requests.get_nowait()
+            except queue.Empty:
+                return rebuilt
+            self.stats["requests"] += 1
+            try:
+                rebuilt |= self._apply(req)
+            except Exception as exc:
+                self._last_event = f"request {type(req).__name__} failed: {exc}"
+                log.exception("request failed")
+
+    def _apply(self, req) -> bool:
+        b = self._backend
+        if isinstance(req, rq.ClickPush):
+            link, point = self._resolve_click(req)
+            cmd = click_push(link, point, req.ray_direction_world, self._settings, self._link_set())
+            if cmd is None:
+                self._last_event = "click on nothing pushable: ignored"
+                return False
+            self._add_push(cmd, origin="click", client_id=req.client_id)
+            self._last_event = f"push on {cmd.link}"
+        elif isinstance(req, rq.ApplyPush):
+            if req.command.link not in self._link_set():
+                self._last_event = f"unknown link {req.command.link!r}: ignored"
+                return False
+            self._add_push(req.command, origin="api", client_id=req.client_id)
+            self._last_event = f"push on {req.command.link}"
+        elif isinstance(req, rq.DragUpdate):
+            if req.link not in self._link_set():
+                return False
+            f = drag_force(req.grab_world, req.pointer_world, self._settings)
+            old = self._drags.pop(req.client_id, None)
+            if old is not None:
+                self._remove_push(old)
+            cmd = PushCommand(
+                link=req.link,
+                point_world=tuple(float(x) for x in req.grab_world),
+                force_world=tuple(float(x) for x in f),
+                duration_s=None,
+                profile="step",
+            )
+            self._drags[req.client_id] = self._add_push(cmd, origin="drag", client_id=req.client_id)
+            self._last_event = f"drag on {req.link}: {np.linalg.norm(f):.0f} N"
+        elif isinstance(req, rq.DragEnd):
+            pid = self._drags.pop(req.client_id, None)
+            if pid is not None:
+                self._remove_push(pid)
+                self._last_event = "drag released"
+        elif isinstance(req, rq.ClearPushes):
+            b.clear_pushes()
+            self._pushes.clear()
+            self._drags.clear()
+            self._detect_time.clear()
+            self._scenario_events.clear()
+            self._last_event = "pushes cleared"
+        elif isinstance(req, rq.SetPaused):
+            self._paused = bool(req.paused)
+        elif isinstance(req, rq.StepOnce):
+            self._paused = True
+            for _ in range(max(1, min(int(req.n), 1000))):
+                self._step_once()
+        elif isinstance(req, rq.Reset):
+            b.reset()
+            self._pushes.clear()
+            self._drags.clear()
+            self._detect_time.clear()
+            self._scenario_events.clear()
+            self._error = ""
+            self._last_event = "reset"
+            return True
+        elif isinstance(req, rq.SetSpeed):
+            from app.interaction import clamp
+
+            self._speed = clamp("speed", req.speed)
+            return True
+        elif isinstance(req, rq.SetPushSettings):
+            self._settings = req.settings.clamped()
+        elif isinstance(req, rq.Rebuild):
+            from app.interaction import clamp
+
+            cfg = dataclasses.replace(
+                self.config,
+                robot=req.robot,
+                mode=req.mode,
+                sensors=req.sensors,
+                observer_gain=clamp("observer_gain", req.observer_gain),
+                threshold_scale=clamp("threshold_scale", req.threshold_scale),
+                noise_scale=clamp("noise_scale", req.noise_scale),
+            )
+            try:
+                self._build(cfg)
+                self._error = ""
+                self._last_event = f"rebuilt: {cfg.robot}, {cfg.mode}, {cfg.sensors}"
+            except Exception as exc:
+                self._last_event = f"rebuild failed ({exc}); kept the previous robot"
+                log.exception("rebuild failed")
+            return True
+        elif isinstance(req, rq.LoadScenario):
+            self._load_scenario(req.path)
+            return True
+        return False
+
+    def _load_scenario(self, path: str) -> None:
+        from app.scenario import scenario_plan
+
+        plan = scenario_plan(path)
+        cfg = dataclasses.replace(self.config, **plan.config_overrides)
+        self._build(cfg)
+        self._scenario_events = sorted(plan.pushes, key=lambda e: e[0])
+        self._last_event = f"scenario {plan.name} loaded"
+
+    def _publish(self) -> None:
+        b = self._backend
+        now = time.perf_counter()
+        self._rtf_window.append((now, b.time))
+        if len(self._rtf_window) >= 2:
+            (w0, s0), (w1, s1) = self._rtf_window[0], self._rtf_window[-1]
+            rtf = (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
+        else:
+            rtf = 0.0
+        poses = self._poses()
+        sensors_world = {}
+        for s in b.sensors():
+            pose = poses.get(s.link)
+            if pose is not None:
+                sensors_world[s.name] = pose @ s.link_from_sensor
+        try:
+            truth = b.true_contacts()
+        except Exception:
+            truth = []
+        est = b.estimate
+        scores = []
+        for pid, pv in self._pushes.items():
+            scores.append(
+                score_push(
+                    b.robot,
+                    pv.link,
+                    pv.point_world,
+                    pv.force_world,
+                    est,
+                    self._detect_time.get(pid),
+                )
+            )
+        self._seq += 1
+        frame = Frame(
+            seq=self._seq,
+            generation=self._generation,
+            t=b.time,
+            rtf=rtf,
+            speed=self._speed,
+            paused=self._paused,
+            fallen=bool(b.fallen),
+            note=self._error or b.status_note(),
+            robot_name=str(b.robot.name),
+            link_poses_world=poses,
+            true_contacts=truth,
+            pushes=list(self._pushes.values()),
+            estimate=est,
+            sensors_world=sensors_world,
+            scores=scores,
+            step_cost_us=float(np.mean(self._cost_window)) if self._cost_window else 0.0,
+            last_event=self._last_event,
+            config=self.config,
+        )
+        with self._cond:
+            self._frame = frame
+            self.stats["frames"] += 1
+            self._cond.notify_all()
+
+
+__all__ = ["Frame", "PushView", "SensorView", "SimLoop"]

@@ -1,0 +1,292 @@
+"""The 3D scene: robot meshes, true and estimated contacts, F/T wrenches, legend.
+
+Only the drawing thread calls `SceneView.draw`; every update of one frame is batched in
+`server.atomic()`. The view is also used headless (scene serializer) for exported demos.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import pinocchio as pin
+import viser
+
+from app.assets import LinkMesh
+
+TRUE_COLOR = (255, 120, 0)  # true contacts: pushes and environment contacts
+EST_COLOR = (20, 110, 255)  # estimated contact points and forces
+UNSURE_COLOR = (235, 190, 0)  # detected but not isolable: link tint only, no point
+FT_COLOR = (170, 50, 210)  # external wrench seen by each F/T sensor
+ROBOT_COLOR_SCALE = 1.0
+DETECTED_TINT = (110, 165, 255)
+COLLISION_COLOR = (60, 200, 90)
+
+
+@dataclasses.dataclass(kw_only=True)
+class Layers:
+    """Which layers are visible, and the force scale [m per N]."""
+
+    robot: bool = True
+    collision: bool = False
+    truth: bool = True
+    estimate: bool = True
+    ft: bool = True
+    labels: bool = True
+    force_scale_m_per_n: float = 0.004
+
+
+def wxyz_of(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix."""
+    q = pin.Quaternion(np.asarray(R, float)).coeffs()  # x y z w
+    return np.array([q[3], q[0], q[1], q[2]])
+
+
+def arrow_segments(points, forces, scale: float, *, head_at_point: bool) -> np.ndarray:
+    """(N, 2, 3) arrow start/end points for forces [N] at points [m], length = scale * |f|."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    f = np.asarray(forces, float).reshape(-1, 3) * scale
+    if head_at_point:
+        return np.stack([p - f, p], axis=1)
+    return np.stack([p, p + f], axis=1)
+
+
+class SceneView:
+    """Owns the scene nodes of one viser server."""
+
+    def __init__(self, server: viser.ViserServer):
+        self.server = server
+        self.scene = server.scene
+        self.link_handles: dict[str, viser.MeshHandle] = {}
+        self.collision_handles: dict[str, viser.MeshHandle] = {}
+        self._base_colors: dict[str, tuple[int, int, int]] = {}
+        self._tints: dict[str, tuple[int, int, int]] = {}
+        self._overlays: dict[str, object] = {}
+        self._labels: dict[str, viser.LabelHandle] = {}
+        self.layers = Layers()
+        self.scene.add_grid("/floor", width=6.0, height=6.0, cell_size=0.25, position=(0, 0, 0))
+        self.scene.set_up_direction("+z")
+
+    def build_robot(
+        self,
+        visual: dict[str, LinkMesh],
+        collision: dict[str, LinkMesh],
+        *,
+        on_click: Callable | None = None,
+        on_drag: Callable | None = None,
+    ) -> None:
+        """(Re)create the robot meshes. Callbacks are attached to every visual link mesh."""
+        for h in list(self.link_handles.values()) + list(self.collision_handles.values()):
+            h.remove()
+        self.link_handles.clear()
+        self.collision_handles.clear()
+        self._base_colors.clear()
+        self._tints.clear()
+        for link, m in visual.items():
+            h = self.scene.add_mesh_simple(
+                f"/robot/{link}",
+                m.vertices_link,
+                m.faces,
+                color=m.color,
+                side="double",
+                visible=self.layers.robot,
+            )
+            if on_click is not None:
+                h.on_click(on_click)
+            if on_drag is not None:
+                h.on_drag("left", modifier="cmd/ctrl")(on_drag)
+            self.link_handles[link] = h
+            self._base_colors[link] = m.color
+        for link, m in collision.items():
+            self.collision_handles[link] = self.scene.add_mesh_simple(
+                f"/collision/{link}",
+                m.vertices_link,
+                m.faces,
+                color=COLLISION_COLOR,
+                opacity=0.45,
+                flat_shading=True,
+                visible=self.layers.collision,
+            )
+
+    def _overlay_arrows(self, key: str, segments: np.ndarray, color, radius: float) -> None:
+        h = self._overlays.get(key)
+        visible = len(segments) > 0 and getattr(self.layers, key.split("/")[0])
+        pts = segments if len(segments) else np.zeros((1, 2, 3))
+        pts = pts.astype(np.float32)
+        if h is None:
+            h = self.scene.add_arrows(
+                f"/overlay/{key}",
+                pts,
+                colors=color,
+                shaft_radius=radius,
+                head_radius=2.5 * radius,
+                head_length=6 * radius,
+                visible=visible,
+            )
+            self._overlays[key] = h
+        else:
+            h.points = pts
+            h.visible = visible
+
+    def _overlay_points(self, key: str, points: np.ndarray, color, size: float) -> None:
+        h = self._overlays.get(key)
+        visible = len(points) > 0 and getattr(self.layers, key.split("/")[0])
+        pts = (points if len(points) else np.zeros((1, 3))).astype(np.float32)
+        if h is None:
+            h = self.scene.add_point_cloud(
+                f"/overlay/{key}",
+                pts,
+                colors=color,
+                point_size=size,
+                point_shape="circle",
+                precision="float32",
+                visible=visible,
+            )
+            self._overlays[key] = h
+        else:
+            h.points = pts
+            h.visible = visible
+
+    def _label(self, key: str, text: str, position, visible: bool = True) -> None:
+        h = self._labels.get(key)
+        visible = visible and self.layers.labels and bool(text)
+        if h is None:
+            self._labels[key] = self.scene.add_label(
+                f"/labels/{key}",
+                text or " ",
+                position=tuple(float(x) for x in position),
+                visible=visible,
+                font_screen_scale=0.8,
+            )
+            return
+        if h.text != text and text:
+            h.text = text
+        h.position = tuple(float(x) for x in position)
+        h.visible = visible
+
+    def draw(self, frame) -> None:
+        """Update every node from a simulation Frame (call from one thread only)."""
+        lay = self.layers
+        s = lay.force_scale_m_per_n
+        est = frame.estimate
+        detected = set(getattr(est, "detected_links", []) or []) if est is not None else set()
+        contacts = list(getattr(est, "contacts", []) or []) if est is not None else []
+        unsure = {c.link for c in contacts if not getattr(c, "isolated", True)}
+        with self.server.atomic():
+            for link, h in self.link_handles.items():
+                pose = frame.link_poses_world.get(link)
+                if pose is None:
+                    continue
+                h.position = pose[:3, 3]
+                h.wxyz = wxyz_of(pose[:3, :3])
+                tint = (
+                    UNSURE_COLOR
+                    if link in unsure
+                    else DETECTED_TINT
+                    if link in detected
+                    else self._base_colors[link]
+                )
+                if self._tints.get(link) != tint:
+                    h.color = tint
+                    self._tints[link] = tint
+                if h.visible != lay.robot:
+                    h.visible = lay.robot
+            for link, h in self.collision_handles.items():
+                pose = frame.link_poses_world.get(link)
+                if pose is not None and lay.collision:
+                    h.position = pose[:3, 3]
+                    h.wxyz = wxyz_of(pose[:3, :3])
+                if h.visible != lay.collision:
+                    h.visible = lay.collision
+
+            # Truth: pushes (arrow head at the point) and environment contacts (tail at point).
+            tc = frame.true_contacts
+            push_like = [c for c in tc if c.kind in ("push", "impactor")]
+            env = [c for c in tc if c.kind not in ("push", "impactor")]
+            if not tc and frame.pushes:  # backend without truth: show what the app applied
+                push_like = frame.pushes
+            seg_t = np.concatenate(
+                [
+                    arrow_segments(
+                        [c.point_world for c in push_like],
+                        [c.force_world for c in push_like],
+                        s,
+                        head_at_point=True,
+                    ),
+                    arrow_segments(
+                        [c.point_world for c in env],
+                        [c.force_world for c in env],
+                        s,
+                        head_at_point=False,
+                    ),
+                ]
+            )
+            pts_t = np.array([c.point_world for c in push_like + env]).reshape(-1, 3)
+            self._overlay_arrows("truth/arrows", seg_t, TRUE_COLOR, 0.008)
+            self._overlay_points("truth/points", pts_t, TRUE_COLOR, 0.03)
+
+            # Estimates: isolated contacts get a point and a force arrow; non-isolable ones only
+            # tint their link and carry a label (never drawn as if the point were known).
+            iso = [c for c in contacts if getattr(c, "isolated", True)]
+            seg_e = arrow_segments(
+                [c.point_world for c in iso],
+                [np.asarray(c.wrench_world)[:3] for c in iso],
+                s,
+                head_at_point=True,
+            )
+            pts_e = np.array([c.point_world for c in iso]).reshape(-1, 3)
+            self._overlay_arrows("estimate/arrows", seg_e, EST_COLOR, 0.011)
+            self._overlay_points("estimate/points", pts_e, EST_COLOR, 0.035)
+
+            # F/T sensors: external force seen by each sensor, drawn at the sensor origin.
+            ft = getattr(est, "sensor_wrench_ext_world", None) or {}
+            ft_pts, ft_f = [], []
+            for name, w in ft.items():
+                pose = frame.sensors_world.get(name)
+                if pose is not None:
+                    ft_pts.append(pose[:3, 3])
+                    ft_f.append(np.asarray(w)[:3])
+            seg_f = arrow_segments(ft_pts, ft_f, s, head_at_point=False)
+            self._overlay_arrows("ft/arrows", seg_f, FT_COLOR, 0.006)
+
+            # Labels (recorded into exported demos, unlike the GUI panel).
+            base = frame.link_poses_world.get(next(iter(frame.link_poses_world)))
+            anchor = base[:3, 3] if base is not None else np.zeros(3)
+            self._label("legend", legend_text(), anchor + np.array([0.0, 0.9, 0.9]))
+            self._label("status", status_text(frame), anchor + np.array([0.0, 0.9, 0.5]))
+            for i, c in enumerate(contacts[:4]):
+                pose = frame.link_poses_world.get(c.link)
+                pos = np.asarray(c.point_world) if getattr(c, "isolated", True) else None
+                if pos is None and pose is not None:
+                    pos = pose[:3, 3]
+                self._label(f"contact{i}", contact_label(c), pos if pos is not None else anchor)
+            for i in range(len(contacts), 4):
+                self._label(f"contact{i}", "", anchor, visible=False)
+
+
+def legend_text() -> str:
+    return (
+        "orange: true contacts (point + force)\n"
+        "blue: estimated contacts (point + force)\n"
+        "purple: external force seen by each F/T sensor\n"
+        "blue link: detected  |  yellow link: detected, not isolable"
+    )
+
+
+def contact_label(c) -> str:
+    method = {"jt": "joint torques", "ft": "F/T"}.get(getattr(c, "method", ""), "?")
+    f = float(np.linalg.norm(np.asarray(c.wrench_world)[:3]))
+    if not getattr(c, "isolated", True):
+        return f"{c.link}: detected, not isolable ({method})"
+    return f"est. {c.link}: {f:.0f} N ({method})"
+
+
+def status_text(frame) -> str:
+    est = frame.estimate
+    if est is None:
+        det = "estimator: none"
+    else:
+        det = "collision detected" if getattr(est, "detected", False) else "no collision"
+        det += f", rank deficit {getattr(est, 'rank_deficit', 0)}"
+    return f"t = {frame.t:6.2f} s   {det}"

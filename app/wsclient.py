@@ -1,0 +1,174 @@
+"""A scripted viser client over the websocket (no browser): used by tests and the soak command.
+
+It speaks viser's wire protocol: outgoing messages are msgpack dicts; incoming frames are
+[8 B raw size][8 B compressed size][zstd msgpack][aligned binary buffers]. It keeps the latest
+text of every GUI markdown element and counts pose updates per scene node.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import threading
+import time
+
+import msgspec
+import numpy as np
+import viser
+import websockets
+import zstandard
+from viser import _messages as vm
+
+
+def encode(message) -> bytes:
+    return msgspec.msgpack.encode(message.as_serializable_dict())
+
+
+def decode_frame(raw: bytes) -> list[dict]:
+    raw_size = int.from_bytes(raw[0:8], "little")
+    comp_size = int.from_bytes(raw[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + comp_size], raw_size)
+    return msgspec.msgpack.decode(inner)["messages"]
+
+
+def camera_message(position, look_at, *, fov=0.9, width=1280, height=800) -> vm.ViewerCameraMessage:
+    """A camera at `position` looking at `look_at`, +z up (OpenCV convention: +Z forward)."""
+    p = np.asarray(position, float)
+    z = np.asarray(look_at, float) - p
+    z /= np.linalg.norm(z)
+    up = np.array([0.0, 0.0, 1.0])
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    wxyz = viser.transforms.SO3.from_matrix(R).wxyz
+    return vm.ViewerCameraMessage(
+        wxyz=tuple(float(v) for v in wxyz),
+        position=tuple(float(v) for v in p),
+        fov=fov,
+        near=0.01,
+        far=100.0,
+        image_height=height,
+        image_width=width,
+        look_at=tuple(float(v) for v in look_at),
+        up_direction=(0.0, 0.0, 1.0),
+    )
+
+
+class ScriptedClient:
+    """Runs its own asyncio loop in a thread; methods are callable from any thread."""
+
+    def __init__(self, url: str):
+        self.url = url.replace("http://", "ws://")
+        self.markdown: dict[str, str] = {}
+        self.position_updates: collections.Counter = collections.Counter()
+        self.position_times: dict[str, collections.deque] = collections.defaultdict(
+            lambda: collections.deque(maxlen=400)
+        )
+        self.bytes_received = 0
+        self.types: collections.Counter = collections.Counter()
+        self.messages_received = 0
+        self.closed = threading.Event()
+        self._loop = asyncio.new_event_loop()
+        self._ws = None
+        self._connected = threading.Event()
+        self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
+        self._thread.start()
+        self._lock = threading.Lock()
+
+    def connect(self, timeout: float = 20.0) -> None:
+        fut = asyncio.run_coroutine_threadsafe(self._connect(), self._loop)
+        fut.result(timeout)
+
+    async def _connect(self) -> None:
+        self._ws = await websockets.connect(
+            self.url,
+            subprotocols=[f"viser-v{viser.__version__}"],
+            max_size=None,
+            compression=None,
+        )
+        self._loop.create_task(self._reader())
+
+    async def _reader(self) -> None:
+        try:
+            async for raw in self._ws:
+                if isinstance(raw, str):
+                    continue
+                self.bytes_received += len(raw)
+                now = time.perf_counter()
+                for m in decode_frame(raw):
+                    self.messages_received += 1
+                    self._handle(m, now)
+        except websockets.ConnectionClosed:
+            pass
+        finally:
+            self.closed.set()
+
+    def _handle(self, m: dict, now: float) -> None:
+        typ = m.get("type")
+        with self._lock:
+            if typ == "GuiMarkdownMessage":
+                self.markdown[m["uuid"]] = m["props"].get("_markdown", "")
+            elif typ == "GuiUpdateMessage" and "_markdown" in m.get("updates", {}):
+                self.markdown[m["uuid"]] = m["updates"]["_markdown"]
+            elif typ == "SetPositionMessage":
+                self.position_updates[m["name"]] += 1
+                self.position_times[m["name"]].append(now)
+            self.types[typ] += 1
+
+    def send(self, message) -> None:
+        data = encode(message)
+        fut = asyncio.run_coroutine_threadsafe(self._ws.send(data), self._loop)
+        fut.result(10)
+
+    def send_camera(self, position, look_at) -> None:
+        self.send(camera_message(position, look_at))
+
+    def click_node(self, name: str, ray_origin, ray_direction) -> None:
+        self.send(
+            vm.SceneNodeClickMessage(
+                name=name,
+                instance_index=None,
+                ray_origin=tuple(float(v) for v in ray_origin),
+                ray_direction=tuple(float(v) for v in ray_direction),
+                screen_pos=(0.5, 0.5),
+                modifier=None,
+            )
+        )
+
+    def drag_node(self, phase: str, name: str, start, end, modifier="cmd/ctrl") -> None:
+        self.send(
+            vm.SceneNodeDragMessage(
+                phase=phase,
+                name=name,
+                instance_index=None,
+                start_position=tuple(float(v) for v in start),
+                start_screen_pos=(0.5, 0.5),
+                end_position=tuple(float(v) for v in end),
+                end_screen_pos=(0.6, 0.5),
+                button="left",
+                modifier=modifier,
+            )
+        )
+
+    def all_text(self) -> str:
+        with self._lock:
+            return "\n".join(self.markdown.values())
+
+    def pose_rate_hz(self, name: str) -> float:
+        """Received position updates per second for one node (over the last <= 400)."""
+        with self._lock:
+            ts = list(self.position_times.get(name, ()))
+        if len(ts) < 2 or ts[-1] <= ts[0]:
+            return 0.0
+        return (len(ts) - 1) / (ts[-1] - ts[0])
+
+    def close(self) -> None:
+        if self._ws is not None:
+            fut = asyncio.run_coroutine_threadsafe(self._ws.close(), self._loop)
+            try:
+                fut.result(5)
+            except Exception:
+                pass
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=5)
