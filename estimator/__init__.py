@@ -1,20 +1,34 @@
 """proprioscope estimator: collision detection, isolation and identification for humanoids.
 
-A pure library on numpy + pinocchio (trimesh only reads meshes).
+A pure library on numpy + pinocchio (trimesh only reads meshes). See README.md for the
+conventions (Pinocchio q / v order, frames, units, F/T wrench convention).
 """
 
+from .dynamics import LoadCompensator, MomentumObserver
 from .errors import EstimatorError
 from .geometry import CollisionModel, ConvexPiece
 from .model import LAYOUTS, ROBOTS, FTSensor, FTSensorSpec, RobotModel, load_robot
+from .pipeline import Estimator, StaticIsolator, isolate_static
+from .types import METHODS, ContactEstimate, Estimate, EstimatorConfig, Measurement
 
 __all__ = [
     "LAYOUTS",
+    "METHODS",
     "ROBOTS",
     "CollisionModel",
+    "ContactEstimate",
     "ConvexPiece",
+    "Estimate",
+    "Estimator",
+    "EstimatorConfig",
     "EstimatorError",
     "FTSensor",
     "FTSensorSpec",
+    "LoadCompensator",
+    "Measurement",
+    "MomentumObserver",
     "RobotModel",
+    "StaticIsolator",
+    "isolate_static",
     "load_robot",
 ]

@@ -59,6 +59,38 @@ _PROXIMAL = {
         ("torso", "torso_link"),
     ],
 }
+# Nominal postures (joint name -> angle [rad]); bent knees and elbows, unlisted joints at 0.
+_NOMINAL = {
+    "talos": {
+        "leg_left_3_joint": -0.411354,
+        "leg_left_4_joint": 0.859395,
+        "leg_left_5_joint": -0.448041,
+        "leg_right_3_joint": -0.411354,
+        "leg_right_4_joint": 0.859395,
+        "leg_right_5_joint": -0.448041,
+        "torso_2_joint": 0.006761,
+        "arm_left_1_joint": 0.25847,
+        "arm_left_2_joint": 0.173046,
+        "arm_left_4_joint": -0.525366,
+        "arm_left_7_joint": 0.1,
+        "arm_right_1_joint": -0.25847,
+        "arm_right_2_joint": -0.173046,
+        "arm_right_4_joint": -0.525366,
+        "arm_right_7_joint": 0.1,
+    },
+    "g1": {
+        "left_hip_pitch_joint": -0.3,
+        "left_knee_joint": 0.6,
+        "left_ankle_pitch_joint": -0.3,
+        "right_hip_pitch_joint": -0.3,
+        "right_knee_joint": 0.6,
+        "right_ankle_pitch_joint": -0.3,
+        "left_shoulder_roll_joint": 0.25,
+        "left_elbow_joint": 0.9,
+        "right_shoulder_roll_joint": -0.25,
+        "right_elbow_joint": 0.9,
+    },
+}
 # Points where an end effector touches the world in manipulation / standing: (link, point in link).
 _END_EFFECTORS = {
     "talos": [
@@ -182,6 +214,7 @@ class RobotModel:
             f.name: i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY
         }
         self.sensors = self._resolve_sensors(sensor_specs)
+        self._nominal = _NOMINAL.get(name, {})
         self.end_effectors = tuple(
             (link, np.asarray(p, dtype=float)) for link, p in end_effectors if self.has_link(link)
         )
@@ -277,6 +310,29 @@ class RobotModel:
     def v_index(self, joint_id: int) -> int:
         """Index in v of a 1-dof joint (the root joint returns 0)."""
         return int(self.model.idx_vs[joint_id])
+
+    def nominal_configuration(self) -> np.ndarray:
+        """(nq,) the nominal posture (bent knees and elbows), base upright at the origin."""
+        q = pin.neutral(self.model)
+        for name, value in self._nominal.items():
+            q[self.model.idx_qs[self.model.getJointId(name)]] = value
+        return q
+
+    def standing_configuration(self, q: np.ndarray | None = None) -> np.ndarray:
+        """(nq,) ``q`` (default nominal) with the base raised so the lowest foot point is at z=0."""
+        q = self.nominal_configuration() if q is None else np.array(q, dtype=float)
+        data = self.model.createData()
+        pin.forwardKinematics(self.model, data, q)
+        lowest = np.inf
+        for p in self.collision.pieces:
+            if self.link_segment.get(p.link) is None:
+                continue
+            m = data.oMi[p.joint_id] * p.placement_joint
+            mesh = p.trimesh_piece()
+            z = (mesh.vertices @ m.rotation.T + m.translation)[:, 2].min()
+            lowest = min(lowest, z)
+        q[2] -= lowest
+        return q
 
     # ------------------------------------------------------------------ sensors
     def sensor(self, name: str) -> FTSensor:

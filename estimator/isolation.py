@@ -1,0 +1,429 @@
+"""Detection, isolation and identification (paper Sec. IV-V).
+
+Joint-torque path: a contact on body i produces external torque on the base and on the joints
+between the base and i only, so the contact body is the *last joint over threshold* along each
+branch of the tree (a leaf of the active set). With the stacked world-origin Jacobians J_C of the
+hypothesised contact bodies, ``tau = J_C^T W`` gives each body's wrench W = (f, m_O); the line of
+action ``x = (f x m_O)/|f|^2 + lambda f/|f|`` is intersected with the collision pieces, and the
+pushing choice takes the entry point (smallest lambda). If the line misses the body, the bodies
+following it are tried (their joints were below threshold). The rank deficit
+``RD = 6 Nc - rank(J_C)`` says whether the stacked problem has a unique answer.
+
+F/T path: each sensor segment's external wrench comes from load compensation; its line of action
+is intersected with the segment's pieces.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .geometry import line_piece_interval
+from .model import RobotModel
+from .types import ContactEstimate, EstimatorConfig
+
+_NO_HIT = (math.inf, -1)
+
+
+@dataclass(kw_only=True)
+class _Candidate:
+    joint: int
+    kind: str  # "free" or "end_effector"
+    link: str
+    point_link: np.ndarray | None = None  # end effectors: point in the link frame
+
+
+class Isolator:
+    """Holds the per-robot precomputation for detection, isolation and identification."""
+
+    def __init__(self, robot: RobotModel, config: EstimatorConfig) -> None:
+        self.robot = robot
+        self.config = config
+        self.model = robot.model
+        self.data = robot.model.createData()
+        model = self.model
+        nj = robot.nj
+        thr = np.broadcast_to(np.asarray(config.joint_threshold, dtype=float), (nj,)).copy()
+        self.joint_threshold = thr
+        self.base_threshold = np.r_[
+            np.full(3, config.base_force_threshold), np.full(3, config.base_moment_threshold)
+        ]
+        self.row_threshold = np.r_[self.base_threshold, thr]
+        # tree structure
+        self.parents = np.array(model.parents, dtype=int)
+        self.subtree = [tuple(int(j) for j in model.subtrees[j]) for j in range(model.njoints)]
+        self.vidx = np.array([model.idx_vs[j] for j in range(model.njoints)], dtype=int)
+        # pieces
+        self.pieces = robot.collision.pieces
+        self.piece_rot = [p.placement_joint.rotation.copy() for p in self.pieces]
+        self.piece_pos = [p.placement_joint.translation.copy() for p in self.pieces]
+        self.piece_radius = np.array([_bounding_radius(p) for p in self.pieces])
+        self.body_pieces: dict[int, list[int]] = {}
+        for i, p in enumerate(self.pieces):
+            self.body_pieces.setdefault(p.joint_id, []).append(i)
+        # segments
+        seg = robot.link_segment
+        self.piece_segment = [seg[p.link] for p in self.pieces]
+        self.segment_pieces: dict[str, list[int]] = {}
+        for i, s in enumerate(self.piece_segment):
+            self.segment_pieces.setdefault(s, []).append(i)
+        self.joint_segment = {j: seg[robot.joint_first_link(j)] for j in range(2, model.njoints)}
+        self.root_joints = [j for j in range(2, model.njoints) if self.joint_segment[j] == "root"]
+        self.root_rows = np.r_[np.arange(6), [self.vidx[j] for j in self.root_joints]].astype(int)
+        self.all_rows = np.arange(model.nv)
+        # known end-effector contacts
+        ee_points = dict(robot.end_effectors)
+        self.known: list[_Candidate] = []
+        for link in config.known_contacts:
+            jid = robot.link_joint_id(link)  # raises on unknown link
+            point = ee_points.get(link, np.zeros(3))
+            self.known.append(
+                _Candidate(
+                    joint=jid,
+                    kind="end_effector",
+                    link=link,
+                    point_link=np.asarray(point, dtype=float),
+                )
+            )
+        self.known_segments = {seg[c.link]: c for c in self.known}
+
+    # ------------------------------------------------------------------ kinematics
+    def update_kinematics(self, q: np.ndarray) -> None:
+        """Joint placements and Jacobians at q (call before the queries below)."""
+        pin.computeJointJacobians(self.model, self.data, q)
+
+    def jacobian_world(self, joint: int) -> np.ndarray:
+        """(6, nv) Jacobian of the body's spatial velocity at the world origin."""
+        return pin.getJointJacobian(self.model, self.data, joint, pin.ReferenceFrame.WORLD)
+
+    def link_point_world(self, link: str, point_link: np.ndarray) -> np.ndarray:
+        """A point given in a link frame, in the world frame."""
+        jid = self.robot.link_joint_id(link)
+        m = self.data.oMi[jid] * self.robot.link_placement_joint(link)
+        return m.act(point_link)
+
+    # ------------------------------------------------------------------ detection helpers
+    def leaves(self, active: set[int]) -> list[int]:
+        """Active joints with no active joint further out (tree-aware 'last joint over thr')."""
+        out = []
+        for j in sorted(active):
+            if not any(c in active for c in self.subtree[j][1:]):
+                out.append(j)
+        return out
+
+    def active_joints(self, tau: np.ndarray, joints) -> set[int]:
+        """Joints (ids) whose external torque exceeds the threshold."""
+        return {
+            j for j in joints if abs(tau[self.vidx[j]]) > self.joint_threshold[self.vidx[j] - 6]
+        }
+
+    def base_active(self, tau: np.ndarray) -> bool:
+        """Whether the base's external wrench exceeds its threshold."""
+        return bool(np.any(np.abs(tau[:6]) > self.base_threshold))
+
+    # ------------------------------------------------------------------ geometry
+    def intersect(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> tuple[float, int]:
+        """Smallest entry lambda of the line x0 + lam d over the given pieces, and the piece."""
+        best = _NO_HIT
+        oMi = self.data.oMi
+        for i in piece_ids:
+            p = self.pieces[i]
+            mj = oMi[p.joint_id]
+            rot = mj.rotation @ self.piece_rot[i]
+            pos = mj.rotation @ self.piece_pos[i] + mj.translation
+            rel = x0 - pos
+            # bounding sphere rejection
+            along = rel @ d
+            if rel @ rel - along * along > self.piece_radius[i] ** 2:
+                continue
+            hit = line_piece_interval(p, rot.T @ rel, rot.T @ d)
+            if hit is not None and hit[0] < best[0]:
+                best = (hit[0], i)
+        return best
+
+    def pieces_in_subtree(self, joint: int, allowed: set[str] | None) -> list[int]:
+        """Pieces of the body and every body beyond it (optionally limited to some links)."""
+        out = []
+        for j in self.subtree[joint]:
+            for i in self.body_pieces.get(j, ()):
+                if allowed is None or self.pieces[i].link in allowed:
+                    out.append(i)
+        return out
+
+    def isolate_line(
+        self, wrench_origin: np.ndarray, piece_ids
+    ) -> tuple[np.ndarray | None, int, np.ndarray, np.ndarray, np.ndarray]:
+        """Contact point of a pushing force with the wrench (f, m about world origin).
+
+        Returns (point or None, piece index or -1, line point, line direction, pure moment).
+        """
+        f, m = wrench_origin[:3], wrench_origin[3:]
+        fn = float(np.linalg.norm(f))
+        if fn < 1e-9:
+            nan = np.full(3, np.nan)
+            return None, -1, nan, nan, m.copy()
+        d = f / fn
+        x0 = np.cross(f, m) / (fn * fn)
+        pure = (m @ d) * d
+        lam, piece = self.intersect(x0, d, piece_ids)
+        if piece < 0:
+            return None, -1, x0, d, pure
+        return x0 + lam * d, piece, x0, d, pure
+
+    # ------------------------------------------------------------------ joint-torque path
+    def joint_torque_path(
+        self,
+        tau: np.ndarray,
+        rows: np.ndarray,
+        joints,
+        allowed_links: set[str] | None,
+        segment_of: str,
+        skip_segments: set[str] = frozenset(),
+    ) -> tuple[list[ContactEstimate], int, bool, str]:
+        """Isolate contacts from generalized forces (rows of tau that only those contacts make).
+
+        Returns (contacts, rank deficit, ambiguous, message).
+        """
+        cfg = self.config
+        joints = list(joints)
+        active = self.active_joints(tau, joints)
+        base_on = self.base_active(tau)
+        if not active and not base_on:
+            return [], 0, False, ""
+        cands: list[_Candidate] = []
+        for c in self.known:
+            if self.robot.link_segment[c.link] in skip_segments:
+                continue
+            if any(j in active for j in self.subtree[c.joint]) or (c.joint == 1 and base_on):
+                cands.append(c)
+        self._add_leaves(cands, active, allowed_links)
+        if not cands and base_on:
+            cands.append(_Candidate(joint=1, kind="free", link=self.robot.joint_first_link(1)))
+        w = np.zeros(0)
+        rank = 0
+        jac_rows = np.zeros((0, len(rows)))
+        for _ in range(cfg.max_contacts):
+            jac_rows = np.vstack([self.jacobian_world(c.joint)[:, rows] for c in cands])
+            w, rank, vt, s = _lstsq_rank(jac_rows.T, tau[rows])
+            resid = tau[rows] - jac_rows.T @ w
+            full = np.zeros_like(tau)
+            full[rows] = resid
+            new_active = self.active_joints(full, joints)
+            before = len(cands)
+            self._add_leaves(cands, new_active, allowed_links)
+            if len(cands) == before and self.base_active(full) and all(c.joint != 1 for c in cands):
+                cands.append(_Candidate(joint=1, kind="free", link=self.robot.joint_first_link(1)))
+            if len(cands) == before or len(cands) > cfg.max_contacts:
+                del cands[before:]
+                break
+        nc = len(cands)
+        rank_deficit = 6 * nc - rank
+        determined = _determined_blocks(vt, s, rank, nc)
+        contacts: list[ContactEstimate] = []
+        ambiguous = rank_deficit > 0
+        messages = []
+        for k, c in enumerate(cands):
+            wk = w[6 * k : 6 * k + 6]
+            if c.kind == "end_effector":
+                p = self.link_point_world(c.link, c.point_link)
+                contacts.append(
+                    ContactEstimate(
+                        link=c.link,
+                        point_world=p,
+                        wrench_world=_about(wk, p),
+                        method="jt",
+                        kind="end_effector",
+                        isolated=bool(determined[k]),
+                        segment=segment_of,
+                        body_joint=c.joint,
+                    )
+                )
+                continue
+            if not determined[k]:
+                contacts.append(self._unisolated(c, wk, "jt", segment_of))
+                continue
+            pieces = self.pieces_in_subtree(c.joint, allowed_links)
+            point, piece, x0, d, pure = self.isolate_line(wk, pieces)
+            if point is None:
+                ambiguous = True
+                messages.append(
+                    f"line of action from body {self.robot.joint_first_link(c.joint)} "
+                    "meets no collision surface"
+                )
+                est = self._unisolated(c, wk, "jt", segment_of)
+                est.line_point_world, est.line_direction_world = x0, d
+                contacts.append(est)
+                continue
+            contacts.append(
+                ContactEstimate(
+                    link=self.pieces[piece].link,
+                    point_world=point,
+                    wrench_world=_about(wk, point),
+                    method="jt",
+                    kind="collision",
+                    isolated=True,
+                    segment=segment_of,
+                    body_joint=self.pieces[piece].joint_id,
+                    line_point_world=x0,
+                    line_direction_world=d,
+                    pure_moment=pure,
+                )
+            )
+        if rank_deficit > 0:
+            messages.append(f"rank deficit {rank_deficit}: contact wrenches not unique")
+        if not ambiguous:
+            self._identify(contacts, tau, rows)
+        return contacts, rank_deficit, ambiguous, "; ".join(messages)
+
+    def _add_leaves(self, cands, active, allowed_links) -> None:
+        covered = set()
+        for c in cands:
+            covered.update(self.subtree[c.joint])
+        ee_bodies = {c.joint for c in cands if c.kind == "end_effector"}
+        for leaf in self.leaves(active):
+            if leaf in covered and leaf in {c.joint for c in cands}:
+                continue
+            if any(e in self.subtree[leaf] for e in ee_bodies):
+                continue
+            if allowed_links is not None and not any(
+                self.pieces[i].link in allowed_links for i in self.pieces_in_subtree(leaf, None)
+            ):
+                continue
+            cands.append(
+                _Candidate(joint=leaf, kind="free", link=self.robot.joint_first_link(leaf))
+            )
+
+    def _unisolated(self, c: _Candidate, w: np.ndarray, method: str, segment: str):
+        return ContactEstimate(
+            link=c.link,
+            point_world=np.full(3, np.nan),
+            wrench_world=w.copy(),
+            method=method,
+            kind="unisolated",
+            isolated=False,
+            segment=segment,
+            body_joint=c.joint,
+        )
+
+    def _identify(self, contacts: list[ContactEstimate], tau: np.ndarray, rows) -> None:
+        """Re-solve the wrenches with the full contact Jacobians at the isolated points."""
+        cols = []
+        sizes = []
+        for c in contacts:
+            jw = self.jacobian_world(c.body_joint)[:, rows]
+            if c.kind == "collision":
+                p = c.point_world
+                # force f at p: generalized force = (J_lin^T + J_ang^T [p]x) f
+                cols.append(jw[:3].T + jw[3:].T @ _skew(p))
+                sizes.append(3)
+            else:
+                cols.append(jw.T)
+                sizes.append(6)
+        if not cols:
+            return
+        a = np.hstack(cols)
+        sol, *_ = np.linalg.lstsq(a, tau[rows], rcond=None)
+        k = 0
+        for c, n in zip(contacts, sizes, strict=True):
+            if n == 3:
+                c.wrench_world = np.r_[sol[k : k + 3], 0.0, 0.0, 0.0]
+            else:
+                w = sol[k : k + 6]
+                c.wrench_world = _about(w, c.point_world) if c.kind == "end_effector" else w
+            k += n
+
+    # ------------------------------------------------------------------ F/T path
+    def ft_segment_contact(
+        self, sensor_name: str, wrench_sensor_world: np.ndarray, sensor_origin: np.ndarray
+    ) -> ContactEstimate:
+        """Contact of one sensor segment from its external wrench (moment about the sensor)."""
+        w0 = np.r_[
+            wrench_sensor_world[:3],
+            wrench_sensor_world[3:] + np.cross(sensor_origin, wrench_sensor_world[:3]),
+        ]
+        sensor = self.robot.sensor(sensor_name)
+        known = self.known_segments.get(sensor_name)
+        if known is not None:
+            p = self.link_point_world(known.link, known.point_link)
+            return ContactEstimate(
+                link=known.link,
+                point_world=p,
+                wrench_world=_about(w0, p),
+                method="ft",
+                kind="end_effector",
+                isolated=True,
+                segment=sensor_name,
+                body_joint=known.joint,
+            )
+        point, piece, x0, d, pure = self.isolate_line(w0, self.segment_pieces.get(sensor_name, []))
+        if point is None:
+            return ContactEstimate(
+                link=sensor.link,
+                point_world=np.full(3, np.nan),
+                wrench_world=w0,
+                method="ft",
+                kind="unisolated",
+                isolated=False,
+                segment=sensor_name,
+                body_joint=sensor.joint_id,
+                line_point_world=x0,
+                line_direction_world=d,
+            )
+        return ContactEstimate(
+            link=self.pieces[piece].link,
+            point_world=point,
+            wrench_world=_about(w0, point),
+            method="ft",
+            kind="collision",
+            isolated=True,
+            segment=sensor_name,
+            body_joint=self.pieces[piece].joint_id,
+            line_point_world=x0,
+            line_direction_world=d,
+            pure_moment=pure,
+        )
+
+
+def _about(w_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """World wrench (f, m about origin) -> (f, m about point)."""
+    f = w_origin[:3]
+    return np.r_[f, w_origin[3:] - np.cross(point, f)]
+
+
+def _skew(p: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
+def _lstsq_rank(a: np.ndarray, b: np.ndarray):
+    """Minimum-norm least squares with an explicit numerical rank."""
+    u, s, vt = np.linalg.svd(a, full_matrices=True)
+    tol = max(a.shape) * np.finfo(float).eps * 1e4 * (s[0] if s.size else 0.0)
+    rank = int(np.sum(s > tol))
+    coef = (u[:, :rank].T @ b) / s[:rank]
+    return vt[:rank].T @ coef, rank, vt, s
+
+
+def _determined_blocks(vt: np.ndarray, s: np.ndarray, rank: int, nc: int) -> np.ndarray:
+    """Which 6-blocks of the unknown wrench vector the null space leaves untouched."""
+    null = vt[rank:]  # rows span the null space
+    out = np.ones(nc, dtype=bool)
+    if null.shape[0] == 0:
+        return out
+    for k in range(nc):
+        if np.abs(null[:, 6 * k : 6 * k + 6]).max() > 1e-8:
+            out[k] = False
+    return out
+
+
+def _bounding_radius(piece) -> float:
+    if piece.kind == "mesh":
+        return float(np.linalg.norm(piece.vertices_piece, axis=1).max())
+    if piece.kind == "box":
+        return float(np.linalg.norm(0.5 * piece.size))
+    if piece.kind == "sphere":
+        return float(piece.size[0])
+    r, length = piece.size
+    return float(math.hypot(r, 0.5 * length) + (r if piece.kind == "capsule" else 0.0))

@@ -1,0 +1,274 @@
+"""The estimator: streaming (``Estimator.step``) and static (``isolate_static``) entries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .dynamics import LoadCompensator, MomentumObserver
+from .errors import EstimatorError, unknown_name
+from .isolation import Isolator
+from .model import RobotModel
+from .types import ACCELERATION_SOURCES, METHODS, Estimate, EstimatorConfig, Measurement
+
+
+def _check_config(robot: RobotModel, config: EstimatorConfig) -> None:
+    if config.method not in METHODS:
+        raise unknown_name("method", config.method, METHODS)
+    if config.acceleration not in ACCELERATION_SOURCES:
+        raise unknown_name("acceleration source", config.acceleration, ACCELERATION_SOURCES)
+    if not (np.isfinite(config.dt) and config.dt > 0):
+        raise EstimatorError(f"dt must be a positive number of seconds, got {config.dt!r}")
+    if not (np.isfinite(config.observer_gain) and config.observer_gain > 0):
+        raise EstimatorError(f"observer_gain must be positive [1/s], got {config.observer_gain!r}")
+    if config.observer_gain * config.dt >= 1.0:
+        raise EstimatorError(
+            f"observer_gain * dt = {config.observer_gain * config.dt:.3g} must be below 1 "
+            "(the discrete observer would be unstable)"
+        )
+    thr = np.asarray(config.joint_threshold, dtype=float)
+    if thr.ndim not in (0, 1) or (thr.ndim == 1 and thr.shape != (robot.nj,)):
+        raise EstimatorError(
+            f"joint_threshold must be a scalar or have shape ({robot.nj},), got {thr.shape}"
+        )
+    values = [
+        *np.atleast_1d(thr),
+        config.base_force_threshold,
+        config.base_moment_threshold,
+        config.sensor_force_threshold,
+        config.sensor_moment_threshold,
+    ]
+    if not all(np.isfinite(x) and x >= 0 for x in values):
+        raise EstimatorError("detection thresholds must be finite and non-negative")
+    for link in config.known_contacts:
+        if not robot.has_link(link):
+            raise unknown_name("link in known_contacts", link, robot.link_names)
+
+
+class _Analyser:
+    """Compensation, exclusion, detection, isolation and identification for one sample."""
+
+    def __init__(self, robot: RobotModel, config: EstimatorConfig) -> None:
+        _check_config(robot, config)
+        self.robot = robot
+        self.config = config
+        self.iso = Isolator(robot, config)
+        self.comp = LoadCompensator(robot, gravity=config.gravity) if robot.sensors else None
+        self.use_ft = config.method in ("ft", "auto") and bool(robot.sensors)
+        self.sensor_joints = [s.joint_id for s in robot.sensors]
+        self.top = [s.index for s in robot.top_sensors]
+        self.root_links = {link for link, seg in robot.link_segment.items() if seg == "root"}
+        self.nj = robot.nj
+
+    def analyse(self, t, q, v, qdd, tau_ext, ft) -> Estimate:
+        robot, cfg, iso = self.robot, self.config, self.iso
+        iso.update_kinematics(q)
+        est = Estimate(t=t, tau_ext=tau_ext, qdd_hat=qdd)
+        contacts = []
+        tau_res = tau_ext
+        sensed: set[str] = set()
+        use_ft = self.use_ft and (ft is not None or cfg.method == "ft")
+        if use_ft:
+            if ft is None:
+                raise EstimatorError(
+                    f"method {cfg.method!r} needs F/T readings for sensors "
+                    f"{[s.name for s in robot.sensors]}"
+                )
+            f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft)
+            oMi = iso.data.oMi
+            w_d = np.empty_like(f_d_joint)
+            origins = np.empty((len(self.sensor_joints), 3))
+            for i, s in enumerate(robot.sensors):
+                mj = oMi[s.joint_id]
+                w_d[i] = mj.act(pin.Force(f_d_joint[i])).vector
+                origins[i] = mj.act(s.placement_joint.translation)
+            w_seg = self.comp.segment_matrix @ w_d
+            tau_res = tau_ext.copy()
+            for i in self.top:
+                tau_res -= iso.jacobian_world(self.sensor_joints[i]).T @ w_d[i]
+            for i, s in enumerate(robot.sensors):
+                f = w_seg[i, :3]
+                m_s = w_seg[i, 3:] - np.cross(origins[i], f)
+                est.segment_wrench_world[s.name] = np.r_[f, m_s]
+                on = bool(
+                    np.linalg.norm(f) > cfg.sensor_force_threshold
+                    or np.linalg.norm(m_s) > cfg.sensor_moment_threshold
+                )
+                est.segment_active[s.name] = on
+                if on:
+                    sensed.add(s.name)
+                    contacts.append(iso.ft_segment_contact(s.name, np.r_[f, m_s], origins[i]))
+        est.tau_residual = tau_res
+        if cfg.method == "jt" or not use_ft:
+            jt, rd, amb, msg = iso.joint_torque_path(
+                tau_res, iso.all_rows, range(2, robot.model.njoints), None, "root"
+            )
+        elif cfg.method == "auto":
+            jt, rd, amb, msg = iso.joint_torque_path(
+                tau_res,
+                iso.root_rows,
+                iso.root_joints,
+                self.root_links,
+                "root",
+                skip_segments=set(robot.link_segment.values()) - {"root"},
+            )
+        else:  # ft: the parts no sensor sees are detected but not isolated
+            jt, rd, amb, msg = [], 0, False, ""
+            if iso.base_active(tau_res) or iso.active_joints(tau_res, iso.root_joints):
+                jt = [iso._unisolated(_root_candidate(robot), tau_res[:6] * np.nan, "ft", "root")]
+                msg = "contact on a part no F/T sensor sees (use method 'auto' or 'jt')"
+        contacts.extend(jt)
+        est.contacts = contacts
+        est.rank_deficit = rd
+        est.ambiguous = amb or any(not c.isolated for c in contacts)
+        est.message = msg
+        est.detected = bool(contacts)
+        est.detected_links = [c.link for c in contacts]
+        rows = tau_res[6:]
+        est.joint_active = np.abs(rows) > iso.joint_threshold
+        est.base_active = iso.base_active(tau_res)
+        chain_of = robot.joint_chain
+        active_chains = {chain_of[c.body_joint] for c in contacts}
+        for j in np.flatnonzero(est.joint_active):
+            active_chains.add(chain_of[j + 2])
+        est.chains_active = {name: name in active_chains for name in robot.chains}
+        return est
+
+
+def _root_candidate(robot):
+    from .isolation import _Candidate
+
+    return _Candidate(joint=1, kind="free", link=robot.joint_first_link(1))
+
+
+def _as_vector(name: str, x, n: int) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (n,):
+        raise EstimatorError(f"{name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+def _as_ft(robot: RobotModel, ft) -> np.ndarray | None:
+    s = len(robot.sensors)
+    if ft is None:
+        return None if s == 0 else None
+    a = np.asarray(ft, dtype=float)
+    if a.shape != (s, 6):
+        raise EstimatorError(
+            f"ft must have shape ({s}, 6) for sensors {[x.name for x in robot.sensors]}, "
+            f"got {a.shape}"
+        )
+    return a
+
+
+class Estimator:
+    """Streaming estimator: feed one ``Measurement`` per sample, get an ``Estimate``.
+
+    Example:
+        >>> robot = load_robot("talos", sensors="paper")
+        >>> est = Estimator(robot, EstimatorConfig(dt=1e-3, observer_gain=500.0))
+        >>> estimate = est.step(Measurement(t=0.0, q=q, v=v, tau=tau, ft=ft))
+    """
+
+    def __init__(self, robot: RobotModel, config: EstimatorConfig | None = None) -> None:
+        self.robot = robot
+        self.config = config or EstimatorConfig()
+        self._analyser = _Analyser(robot, self.config)
+        self.observer = MomentumObserver(robot, self.config.observer_gain, self.config.dt)
+        self._aba_data = robot.model.createData()
+        self._model = self._analyser.comp.model if self._analyser.comp else robot.model.copy()
+        self._model.gravity = pin.Motion(np.r_[np.asarray(self.config.gravity), np.zeros(3)])
+        self.observer.model = self._model
+        self.observer.data = self._model.createData()
+        self._prev: Measurement | None = None
+
+    def reset(self) -> None:
+        """Restart the observer (e.g. after the robot was repositioned)."""
+        self.observer.reset()
+        self._prev = None
+
+    def step(self, m: Measurement) -> Estimate:
+        """Process one sample.
+
+        Raises:
+            EstimatorError: on wrong shapes (a programming error). Non-finite values do not
+                raise: the estimate comes back with ``valid=False`` and the observer keeps its
+                state for the next sample.
+        """
+        robot = self.robot
+        q = _as_vector("q", m.q, robot.nq)
+        v = _as_vector("v", m.v, robot.nv)
+        tau = _as_vector("tau", m.tau, robot.nj)
+        ft = _as_ft(robot, m.ft)
+        t = float(m.t)
+        finite = (
+            np.isfinite(t)
+            and np.all(np.isfinite(q))
+            and np.all(np.isfinite(v))
+            and np.all(np.isfinite(tau))
+            and (ft is None or np.all(np.isfinite(ft)))
+            and abs(np.linalg.norm(q[3:7]) - 1.0) < 1e-3
+        )
+        if not finite:
+            return Estimate(
+                t=t,
+                valid=False,
+                message="non-finite or non-normalised measurement; sample skipped",
+            )
+        tau_full = np.r_[np.zeros(6), tau]
+        r = self.observer.update(t, q, v, tau_full).copy()
+        if self.config.acceleration == "observer":
+            qdd = pin.aba(self._model, self._aba_data, q, v, tau_full + r)
+            est = self._analyser.analyse(t, q, v, qdd, r, ft)
+        else:
+            prev = self._prev
+            self._prev = Measurement(
+                t=t, q=q.copy(), v=v.copy(), tau=tau.copy(), ft=None if ft is None else ft.copy()
+            )
+            if prev is None:
+                return Estimate(t=t, valid=False, message="first sample: no acceleration yet")
+            qdd = self.observer.last_acceleration
+            est = self._analyser.analyse(
+                prev.t, prev.q, prev.v, qdd, r, None if prev.ft is None else prev.ft
+            )
+        return est
+
+
+def isolate_static(
+    robot: RobotModel,
+    q: np.ndarray,
+    tau_ext: np.ndarray,
+    ft: np.ndarray | None = None,
+    config: EstimatorConfig | None = None,
+) -> Estimate:
+    """Detect, isolate and identify contacts from one static case.
+
+    Args:
+        q: (nq,) configuration.
+        tau_ext: (nv,) external generalized force, Pinocchio convention [N, N m].
+        ft: (S, 6) F/T readings of the robot at rest (v = 0, a = 0) under ``config.gravity``.
+    """
+    config = config or EstimatorConfig()
+    analyser = _Analyser(robot, config)
+    return StaticIsolator(robot, config, analyser)(q, tau_ext, ft)
+
+
+class StaticIsolator:
+    """``isolate_static`` with the precomputation kept, for many cases."""
+
+    def __init__(self, robot: RobotModel, config: EstimatorConfig | None = None, analyser=None):
+        self.robot = robot
+        self.config = config or EstimatorConfig()
+        self._analyser = analyser or _Analyser(robot, self.config)
+        self._zero = np.zeros(robot.nv)
+
+    def __call__(self, q, tau_ext, ft=None) -> Estimate:
+        robot = self.robot
+        q = _as_vector("q", q, robot.nq)
+        tau_ext = _as_vector("tau_ext", tau_ext, robot.nv)
+        ft = _as_ft(robot, ft)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau_ext))) or (
+            ft is not None and not np.all(np.isfinite(ft))
+        ):
+            raise EstimatorError("q, tau_ext and ft must be finite")
+        return self._analyser.analyse(0.0, q, self._zero, self._zero, tau_ext, ft)

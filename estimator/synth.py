@@ -1,0 +1,108 @@
+"""Synthetic data from Pinocchio itself: trajectories with known external wrenches.
+
+Used by the tests, the ideal analysis and the benchmark. The integration matches MuJoCo's
+explicit Euler for a free joint: the velocity update happens in the coordinates (base linear
+velocity in world, base angular velocity in base frame, joint velocities), then positions are
+integrated with the new velocity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .model import RobotModel
+
+
+@dataclass(kw_only=True)
+class Trajectory:
+    """A simulated trajectory.
+
+    Attributes:
+        t: (N,) sample times [s].
+        q: (N, nq) configurations.
+        v: (N, nv) local velocities.
+        tau: (N, nj) joint torques applied from each sample on [N m].
+        tau_ext: (N, nv) true external generalized force acting over [k, k+1].
+        a: (N, nv) true acceleration over [k, k+1] (local convention).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    tau_ext: np.ndarray
+    a: np.ndarray
+
+
+def mujoco_style_step(model: pin.Model, q: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float):
+    """One explicit-Euler step in MuJoCo's free-joint velocity coordinates."""
+    quat = pin.Quaternion(q[6], q[3], q[4], q[5])
+    rot = quat.toRotationMatrix()
+    v_lin, omega = v[:3], v[3:6]
+    vw = rot @ v_lin
+    vw_dot = rot @ (a[:3] + np.cross(omega, v_lin))
+    vw_new = vw + dt * vw_dot
+    omega_new = omega + dt * a[3:6]
+    qd_new = v[6:] + dt * a[6:]
+    rot_new = rot @ pin.exp3(omega_new * dt)
+    q_new = q.copy()
+    q_new[:3] = q[:3] + dt * vw_new
+    qn = pin.Quaternion(rot_new)
+    qn.normalize()
+    q_new[3:7] = [qn.x, qn.y, qn.z, qn.w]
+    q_new[7:] = q[7:] + dt * qd_new
+    v_new = np.concatenate([rot_new.T @ vw_new, omega_new, qd_new])
+    return q_new, v_new
+
+
+def simulate(
+    robot: RobotModel,
+    *,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    steps: int,
+    dt: float,
+    torque,
+    wrenches,
+    gravity=(0.0, 0.0, -9.81),
+) -> Trajectory:
+    """Forward dynamics (ABA) with external wrenches, integrated MuJoCo-style.
+
+    Args:
+        torque: callable(k, q, v) -> (nj,) joint torques.
+        wrenches: callable(k, q, v) -> dict[joint_id, (6,) wrench in the joint LOCAL frame].
+    """
+    model = robot.model.copy()
+    model.gravity = pin.Motion(np.r_[np.asarray(gravity, dtype=float), np.zeros(3)])
+    data = model.createData()
+    n = steps
+    out = {
+        k: np.zeros((n, d))
+        for k, d in [("q", model.nq), ("v", model.nv), ("tau", robot.nj), ("a", model.nv)]
+    }
+    tau_ext = np.zeros((n, model.nv))
+    q, v = q0.copy(), v0.copy()
+    for k in range(n):
+        tau_j = np.asarray(torque(k, q, v), dtype=float)
+        fext = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            fext.append(pin.Force.Zero())
+        for j, w in wrenches(k, q, v).items():
+            fext[j] = pin.Force(np.asarray(w, dtype=float))
+        tau_full = np.r_[np.zeros(6), tau_j]
+        a = pin.aba(model, data, q, v, tau_full, fext)
+        tau_ext[k] = pin.rnea(model, data, q, v, a) - tau_full
+        out["q"][k], out["v"][k], out["tau"][k], out["a"][k] = q, v, tau_j, a
+        q, v = mujoco_style_step(model, q, v, a, dt)
+    return Trajectory(t=np.arange(n) * dt, tau_ext=tau_ext, **out)
+
+
+def ideal_filter(x: np.ndarray, gain: float, dt: float) -> np.ndarray:
+    """The discrete first-order filter r_k = r_{k-1} + K dt (x_{k-1} - r_{k-1}), r_0 = 0."""
+    r = np.zeros_like(x)
+    for k in range(1, len(x)):
+        r[k] = r[k - 1] + gain * dt * (x[k - 1] - r[k - 1])
+    return r

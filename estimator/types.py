@@ -1,0 +1,173 @@
+"""Measurements, configuration and results of the estimator (keyword-only dataclasses)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+METHODS = ("jt", "ft", "auto")
+ACCELERATION_SOURCES = ("observer", "finite_difference")
+
+
+@dataclass(kw_only=True)
+class Measurement:
+    """One sample of what the robot's own sensors give.
+
+    Attributes:
+        t: sample time [s].
+        q: (nq,) Pinocchio configuration: base position in world [m], base orientation as a
+            world quaternion x y z w, joint positions [rad] in ``RobotModel.joint_names`` order.
+        v: (nv,) Pinocchio LOCAL velocity: base linear velocity in the base frame [m/s], base
+            angular velocity in the base frame [rad/s], joint velocities [rad/s].
+        tau: (nj,) measured joint (motor) torques [N m] applied from this sample on.
+        ft: (S, 6) F/T readings in ``RobotModel.sensors`` order: the wrench the parent side
+            applies to the sensor's subtree, in the sensor frame, moment about the sensor
+            origin [N, N m]. None when the robot has no sensors.
+    """
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    ft: np.ndarray | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimatorConfig:
+    """Estimator settings.
+
+    Attributes:
+        dt: sample time of the data [s].
+        observer_gain: K_O of the momentum observer [1/s]; K_O * dt must be below 1.
+        joint_threshold: detection threshold on each joint's external torque [N m] (scalar or
+            (nj,)).
+        base_force_threshold: threshold on the base's external force, base frame [N].
+        base_moment_threshold: threshold on the base's external moment, base frame [N m].
+        sensor_force_threshold: threshold on the norm of a segment's external force [N].
+        sensor_moment_threshold: threshold on the norm of a segment's external moment about
+            the sensor origin [N m].
+        method: "jt" (joint torques only), "ft" (F/T segments; parts no sensor sees are left
+            undetected), or "auto" (F/T where a sensor sees the part, joint torques elsewhere).
+        known_contacts: URDF links of end effectors expected to touch the world (feet soles,
+            hands). On the joint-torque path each one whose chain is active is estimated as a
+            full 6D wrench at its end-effector point instead of being isolated.
+        acceleration: "observer" (the paper: qdd_hat = M^-1 (tau - n + r) from the observer) or
+            "finite_difference" (the exact acceleration of the previous sample, one sample late).
+        max_contacts: cap on the number of contacts the joint-torque path hypothesises.
+        gravity: gravity vector in the world frame [m/s^2].
+    """
+
+    dt: float = 1e-3
+    observer_gain: float = 500.0
+    joint_threshold: float | tuple[float, ...] = 0.5
+    base_force_threshold: float = 2.0
+    base_moment_threshold: float = 0.5
+    sensor_force_threshold: float = 2.0
+    sensor_moment_threshold: float = 0.5
+    method: str = "auto"
+    known_contacts: tuple[str, ...] = ()
+    acceleration: str = "observer"
+    max_contacts: int = 8
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+
+
+@dataclass(kw_only=True)
+class ContactEstimate:
+    """One estimated contact.
+
+    Attributes:
+        link: URDF link of the contact (for an un-isolated contact, the first link of the body).
+        point_world: (3,) contact point, world frame [m] (nan when not isolated).
+        wrench_world: (6,) force [N] and moment about ``point_world`` [N m], world axes.
+        method: "jt" or "ft".
+        kind: "collision" (isolated on the surface), "end_effector" (known contact point) or
+            "unisolated" (detected, point unknown).
+        isolated: True when the point is on the collision surface (or a known end effector).
+        segment: sensor name that sees the contact, or "root".
+        body_joint: Pinocchio joint id of the rigid body.
+        line_point_world: (3,) a point of the force's line of action [m].
+        line_direction_world: (3,) unit direction of the force.
+        pure_moment: (3,) moment along the line the contact's force cannot explain [N m].
+    """
+
+    link: str
+    point_world: np.ndarray
+    wrench_world: np.ndarray
+    method: str
+    kind: str
+    isolated: bool
+    segment: str
+    body_joint: int
+    line_point_world: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    line_direction_world: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    pure_moment: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def to_json(self) -> dict:
+        """JSON-ready dict."""
+        return {
+            "link": self.link,
+            "point_world": [float(x) for x in self.point_world],
+            "wrench_world": [float(x) for x in self.wrench_world],
+            "method": self.method,
+            "kind": self.kind,
+            "isolated": bool(self.isolated),
+            "segment": self.segment,
+        }
+
+
+@dataclass(kw_only=True)
+class Estimate:
+    """Everything the estimator concludes from one sample (or one static case).
+
+    Attributes:
+        t: sample time [s].
+        valid: False when the sample was rejected (non-finite input); nothing else is meaningful.
+        detected: any contact detected (joints, base or sensor segments).
+        contacts: estimated contacts (isolated or not).
+        detected_links: URDF links of the contacts, in ``contacts`` order.
+        rank_deficit: RD = 6 Nc - rank(J) of the joint-torque subproblem (0 when it has none).
+        ambiguous: True when RD > 0 or a line of action missed every body it could come from;
+            the affected contacts are marked not isolated.
+        tau_ext: (nv,) observer output, external generalized force, Pinocchio convention [N, N m].
+        tau_residual: (nv,) tau_ext minus the generalized force of the wrenches every top-level
+            sensor sees (exact on the base and the joints no sensor carries).
+        joint_active: (nj,) joints over threshold in the residual used for detection.
+        base_active: base over threshold.
+        chains_active: chain name -> detected.
+        segment_wrench_world: sensor name -> (6,) external wrench on the sensor's segment (force,
+            moment about the sensor origin; world axes).
+        segment_active: sensor name -> over threshold.
+        qdd_hat: (nv,) acceleration estimate used for load compensation.
+        message: human-readable note (why invalid or ambiguous).
+    """
+
+    t: float
+    valid: bool = True
+    detected: bool = False
+    contacts: list[ContactEstimate] = field(default_factory=list)
+    detected_links: list[str] = field(default_factory=list)
+    rank_deficit: int = 0
+    ambiguous: bool = False
+    tau_ext: np.ndarray | None = None
+    tau_residual: np.ndarray | None = None
+    joint_active: np.ndarray | None = None
+    base_active: bool = False
+    chains_active: dict[str, bool] = field(default_factory=dict)
+    segment_wrench_world: dict[str, np.ndarray] = field(default_factory=dict)
+    segment_active: dict[str, bool] = field(default_factory=dict)
+    qdd_hat: np.ndarray | None = None
+    message: str = ""
+
+    def to_json(self) -> dict:
+        """JSON-ready dict (the isolate/replay output format)."""
+        return {
+            "t": float(self.t),
+            "valid": bool(self.valid),
+            "detected": bool(self.detected),
+            "contacts": [c.to_json() for c in self.contacts],
+            "detected_links": list(self.detected_links),
+            "rank_deficit": int(self.rank_deficit),
+            "ambiguous": bool(self.ambiguous),
+            "message": self.message,
+        }

@@ -1,0 +1,64 @@
+import numpy as np
+import pinocchio as pin
+
+from estimator.dynamics import LoadCompensator
+
+
+def _fext_vector(model, wrenches):
+    fext = pin.StdVec_Force()
+    for _ in range(model.njoints):
+        fext.append(pin.Force.Zero())
+    for j, w in wrenches.items():
+        fext[j] = pin.Force(np.asarray(w, dtype=float))
+    return fext
+
+
+def _subtree_external(robot, data, joint, wrenches):
+    """Sum of external wrenches on the subtree of ``joint``, in that joint's frame."""
+    total = pin.Force.Zero()
+    for j, w in wrenches.items():
+        if j in robot.joint_subtree(joint):
+            total += data.oMi[joint].actInv(data.oMi[j].act(pin.Force(np.asarray(w))))
+    return total.vector
+
+
+def test_compensation_with_true_acceleration_returns_subtree_external_wrench(talos_paper):
+    robot = talos_paper
+    model = robot.model
+    data = model.createData()
+    rng = np.random.default_rng(1)
+    comp = LoadCompensator(robot)
+    for _ in range(5):
+        q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
+        q[:3] = rng.normal(size=3)
+        v, a = rng.normal(size=model.nv), rng.normal(size=model.nv)
+        wrenches = {j: rng.normal(0, 20, 6) for j in [1, 5, 7, 13, 14, 15, 19, 23, 27, 31, 33]}
+        fext = _fext_vector(model, wrenches)
+        pin.rnea(model, data, q, v, a, fext)
+        pin.forwardKinematics(model, data, q)
+        readings = np.zeros((len(robot.sensors), 6))
+        for s in robot.sensors:
+            if s.at_joint:
+                f_joint = data.f[s.joint_id]
+            else:
+                # independent route: the body's merged inertia minus the carried part
+                rest = model.inertias[s.joint_id] - s.partial_inertia_joint
+                vj = data.v[s.joint_id]
+                own = pin.Force(rest.matrix() @ data.a_gf[s.joint_id].vector)
+                own += vj.cross(pin.Force(rest.matrix() @ vj.vector))
+                # wrenches on the body itself act on the part the sensor does not carry
+                own -= pin.Force(wrenches.get(s.joint_id, np.zeros(6)))
+                f_joint = data.f[s.joint_id] - own
+            readings[s.index] = s.placement_joint.actInv(f_joint).vector
+        est = comp.external_subtree_joint(q, v, a, readings)
+        for s in robot.sensors:
+            if s.at_joint:
+                truth = _subtree_external(robot, data, s.joint_id, wrenches)
+            else:
+                truth = sum(
+                    data.liMi[c].act(pin.Force(_subtree_external(robot, data, c, wrenches))).vector
+                    for c in s.child_joints
+                )
+                assert s.child_joints
+            scale = max(1.0, np.abs(truth).max())
+            assert np.abs(est[s.index] - truth).max() / scale <= 1e-9, s.name
