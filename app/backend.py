@@ -162,32 +162,90 @@ class StandInBackend:
         return "stand-in: scenes/estimator not available, robot is not simulated"
 
 
+# Sensor noise at noise_scale = 1 (std per channel): a UI preset, not a sensor model.
+NOISE_STD_AT_SCALE_1 = {"q": 1e-4, "v": 2e-3, "tau": 0.05, "ft": 0.3}
+
+
+def _scenes_api():
+    """(Simulation, SimConfig, Push, NoiseConfig, ChannelNoise) from `scenes`."""
+    import scenes
+
+    try:
+        return (
+            scenes.Simulation,
+            scenes.SimConfig,
+            scenes.Push,
+            scenes.NoiseConfig,
+            scenes.ChannelNoise,
+        )
+    except AttributeError:  # package root not populated yet: use the modules directly
+        from scenes.bridge import ChannelNoise, NoiseConfig
+        from scenes.pushes import Push
+        from scenes.simulation import SimConfig, Simulation
+
+        return Simulation, SimConfig, Push, NoiseConfig, ChannelNoise
+
+
+def estimator_config(config: BackendConfig):
+    """EstimatorConfig for the backend config: defaults with thresholds scaled."""
+    import estimator
+
+    base = estimator.EstimatorConfig()
+    k = config.threshold_scale
+    thr = base.joint_threshold
+    return dataclasses.replace(
+        base,
+        dt=config.dt,
+        observer_gain=config.observer_gain,
+        joint_threshold=tuple(k * x for x in thr) if isinstance(thr, tuple) else k * thr,
+        base_force_threshold=k * base.base_force_threshold,
+        base_moment_threshold=k * base.base_moment_threshold,
+        sensor_force_threshold=k * base.sensor_force_threshold,
+        sensor_moment_threshold=k * base.sensor_moment_threshold,
+    )
+
+
 class SimBackend:
-    """scenes.Simulation + estimator.Estimator, stepped together at dt."""
+    """scenes.Simulation + estimator.Estimator, stepped together at dt.
+
+    If the estimator has no `Estimator` yet, the simulation runs alone (estimate stays None).
+    """
 
     is_stand_in = False
 
-    def __init__(self, config: BackendConfig):
+    def __init__(self, config: BackendConfig, sim_overrides: dict | None = None):
         import estimator
-        import scenes
 
+        Simulation, SimConfig, self._Push, NoiseConfig, ChannelNoise = _scenes_api()
         self.config = config
-        self.sim = scenes.Simulation(
-            scenes.SimConfig(
-                robot=config.robot,
-                mode=config.mode,
-                sensors=config.sensors,
-                dt=config.dt,
-                seed=config.seed,
-            )
+        k = config.noise_scale
+        noise = NoiseConfig(
+            **{c: ChannelNoise(std=k * std) for c, std in NOISE_STD_AT_SCALE_1.items()}
         )
+        kwargs = dict(
+            robot=config.robot,
+            mode=config.mode,
+            sensors=config.sensors,
+            dt=config.dt,
+            seed=config.seed,
+            noise=noise,
+        )
+        kwargs.update(sim_overrides or {})
+        self.sim = Simulation(SimConfig(**kwargs))
         self.robot = self.sim.robot
-        self.estimator = estimator.Estimator(
-            self.robot, estimator.EstimatorConfig(dt=config.dt, observer_gain=config.observer_gain)
-        )
+        self._has_estimator = hasattr(estimator, "Estimator")
+        self.estimator = None
+        self._new_estimator()
         self.dt = config.dt
         self.estimate: Any = None
         self._push_ids: set[int] = set()
+        self.step()  # one tick so that measurement() and truth() exist before drawing
+
+    def _new_estimator(self) -> None:
+        if self._has_estimator:
+            import estimator
+
+            self.estimator = estimator.Estimator(self.robot, estimator_config(self.config))
 
     @property
     def time(self) -> float:
@@ -199,52 +257,47 @@ class SimBackend:
 
     def step(self) -> None:
         self.sim.step()
-        self.estimate = self.estimator.step(self.sim.measurement())
+        if self.estimator is not None:
+            self.estimate = self.estimator.step(self.sim.measurement())
 
     def add_push(self, cmd: PushCommand) -> int:
-        import scenes
-
+        until_cleared = cmd.duration_s is None
         pid = self.sim.add_push(
-            scenes.Push(
+            self._Push(
                 link=cmd.link,
-                point_world=cmd.point_world,
-                force_world=cmd.force_world,
-                profile=cmd.profile,
+                point_world=tuple(cmd.point_world),
+                force_world=tuple(cmd.force_world),
+                profile="hold" if until_cleared else cmd.profile,
                 start=None,
-                duration=cmd.duration_s,
+                duration=0.0 if until_cleared else float(cmd.duration_s),
             )
         )
         self._push_ids.add(pid)
         return pid
 
     def remove_push(self, pid: int) -> None:
-        if pid in self._push_ids:
-            self.sim.remove_push(pid)
-            self._push_ids.discard(pid)
+        self.sim.remove_push(pid)
+        self._push_ids.discard(pid)
 
     def clear_pushes(self) -> None:
         self.sim.clear_pushes()
         self._push_ids.clear()
 
     def active_push_ids(self) -> set[int]:
-        return set(self._push_ids)
+        return set(self.sim.pushes)
 
     def reset(self) -> None:
         self.sim.reset()
         self._push_ids.clear()
-        import estimator
-
-        self.estimator = estimator.Estimator(
-            self.robot,
-            estimator.EstimatorConfig(dt=self.config.dt, observer_gain=self.config.observer_gain),
-        )
+        self._new_estimator()
         self.estimate = None
+        self.step()
 
     def ray_cast(self, origin, direction):
         return self.sim.ray_cast(np.asarray(origin, float), np.asarray(direction, float))
 
     def draw_q(self) -> np.ndarray:
-        return np.asarray(self.sim.measurement().q, dtype=float).copy()
+        return np.asarray(self.sim.measurement(noise=False).q, dtype=float).copy()
 
     def true_contacts(self) -> list[TrueContactView]:
         truth = self.sim.truth()
@@ -265,17 +318,17 @@ class SimBackend:
         ]
 
     def status_note(self) -> str:
-        return ""
+        if self.estimator is None:
+            return "estimator.Estimator not available yet: simulation only"
+        est = self.estimate
+        msg = getattr(est, "message", "") if est is not None else ""
+        return msg
 
 
 def make_backend(config: BackendConfig):
     """The real backend when `scenes` and `estimator` provide their API, else the stand-in."""
     try:
-        import estimator
-        import scenes
-
-        if hasattr(scenes, "Simulation") and hasattr(estimator, "Estimator"):
-            return SimBackend(config)
+        _scenes_api()
     except ImportError:
-        pass
-    return StandInBackend(config)
+        return StandInBackend(config)
+    return SimBackend(config)

@@ -113,6 +113,11 @@ class LoadScenario:
     path: str
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Stop:
+    """End the simulation loop."""
+
+
 Request = (
     ClickPush
     | ApplyPush
@@ -126,4 +131,5 @@ Request = (
     | SetPushSettings
     | Rebuild
     | LoadScenario
+    | Stop
 )

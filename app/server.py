@@ -15,11 +15,11 @@ import viser
 import viser.uplot
 
 from app import requests as rq
-from app.assets import load_urdf_meshes, meshes_from_trimesh
+from app.assets import LinkMesh, load_urdf_meshes
 from app.backend import BackendConfig
-from app.chains import chain_indices, chain_residuals
+from app.chains import chain_residuals
 from app.interaction import DURATION_MODES, LIMITS, PushSettings, clamp
-from app.simloop import Frame, SimLoop
+from app.simloop import Frame, SimLoop, SimProcess
 from app.view import SceneView, contact_label
 
 log = logging.getLogger(__name__)
@@ -27,8 +27,9 @@ log = logging.getLogger(__name__)
 ROBOTS = ("talos", "g1")
 MODES = ("standing", "floating", "fixed")
 LAYOUTS = ("none", "distal", "paper")
-PROFILES = ("step", "ramp", "half-sine")
+PROFILES = ("step", "ramp", "half_sine")
 PLOT_SECONDS = 10.0
+METHOD_NAMES = {"jt": "joint torques", "ft": "F/T"}
 
 
 def shipped_scenarios() -> list[str]:
@@ -82,12 +83,18 @@ class App:
         scenario: str | None = None,
         verbose: bool = True,
         recordings_dir: str = "recordings",
+        sim_in_process: bool = False,
     ):
         self.config = config or BackendConfig()
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", dark_mode=False)
         self.view = SceneView(self.server)
-        self.sim = SimLoop(self.config, publish_hz=publish_hz)
+        # The simulation runs in its own process by default (see SimProcess); in_process keeps
+        # it as a thread of this process (same interface).
+        if sim_in_process:
+            self.sim = SimLoop(self.config, publish_hz=publish_hz)
+        else:
+            self.sim = SimProcess(self.config, publish_hz=publish_hz)
         self.recordings_dir = recordings_dir
         self._stop = threading.Event()
         self._generation = -1
@@ -381,16 +388,14 @@ class App:
     def _rebuild_scene(self, frame: Frame | None) -> None:
         robot = self.sim.robot
         visual = load_urdf_meshes(robot.urdf_path, tuple(robot.package_dirs), "visual")
-        collision = {}
-        coll = getattr(robot, "collision", None)
-        if coll is not None and hasattr(coll, "link_meshes"):
-            collision = meshes_from_trimesh(coll.link_meshes())
-        else:
-            collision = load_urdf_meshes(robot.urdf_path, tuple(robot.package_dirs), "collision")
+        collision = {
+            link: LinkMesh(link=link, vertices_link=v, faces=f, color=(60, 200, 90))
+            for link, (v, f) in robot.collision_meshes.items()
+        }
         self.view.build_robot(
             visual, collision, on_click=self._on_link_click, on_drag=self._on_link_drag
         )
-        self._chains = chain_indices(robot.model)
+        self._chains = dict(robot.chains_v)
         self._hist.clear()
         if self._plot_resid is not None:
             self._plot_resid.remove()
@@ -504,11 +509,15 @@ def estimates_markdown(est) -> str:
         return "estimator not running"
     if not getattr(est, "detected", False):
         return "no collision detected"
-    method = getattr(est, "method", "")
+    contacts = list(getattr(est, "contacts", []) or [])
+    methods = sorted({METHOD_NAMES.get(c.method, c.method) for c in contacts})
     lines = [
         f"collision detected on: {', '.join(getattr(est, 'detected_links', []) or []) or '?'}",
-        f"method: {method or '-'} | rank deficit: {getattr(est, 'rank_deficit', 0)}",
+        f"method: {', '.join(methods) or '-'} | rank deficit: {getattr(est, 'rank_deficit', 0)}"
+        + (" | ambiguous" if getattr(est, "ambiguous", False) else ""),
     ]
+    if getattr(est, "message", ""):
+        lines.append(f"_{est.message}_")
     for c in getattr(est, "contacts", []) or []:
         seg = getattr(c, "segment", "")
         lines.append(f"- {contact_label(c)} [segment {seg}]")

@@ -45,6 +45,59 @@ class PushView:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class RobotInfo:
+    """What the drawing side needs to know about the robot (picklable, no Pinocchio objects).
+
+    Attributes:
+        name: robot name.
+        urdf_path: URDF file.
+        package_dirs: package:// roots.
+        link_names: URDF links.
+        collision_meshes: link -> ((V, 3) vertices [m], (F, 3) faces), link frame; the geometry
+            the estimator intersects with (or the raw URDF collision meshes for the stand-in).
+        chains_v: chain name -> indices into v (nv,).
+        sensor_names: F/T sensors in measurement order.
+    """
+
+    name: str
+    urdf_path: str
+    package_dirs: tuple[str, ...]
+    link_names: tuple[str, ...]
+    collision_meshes: dict[str, tuple[np.ndarray, np.ndarray]]
+    chains_v: dict[str, np.ndarray]
+    sensor_names: tuple[str, ...]
+
+
+def robot_info(robot, pick_meshes: dict[str, trimesh.Trimesh]) -> RobotInfo:
+    """RobotInfo of an estimator RobotModel (or the stand-in robot)."""
+    model = robot.model
+    chains_v: dict[str, np.ndarray] = {}
+    if hasattr(robot, "chains"):
+        for name, joints in robot.chains.items():
+            idx: list[int] = []
+            for j in joints:
+                lo = model.joints[j].idx_v
+                idx.extend(range(lo, lo + model.joints[j].nv))
+            chains_v[name] = np.asarray(idx, dtype=int)
+    else:
+        from app.chains import chain_indices
+
+        chains_v = chain_indices(model)
+    return RobotInfo(
+        name=str(robot.name),
+        urdf_path=str(robot.urdf_path),
+        package_dirs=tuple(str(p) for p in robot.package_dirs),
+        link_names=tuple(robot.link_names),
+        collision_meshes={
+            k: (np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32))
+            for k, m in pick_meshes.items()
+        },
+        chains_v=chains_v,
+        sensor_names=tuple(sn.name for sn in robot.sensors),
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Frame:
     """Everything the drawing thread needs, copied out of the simulation thread.
 
@@ -65,6 +118,8 @@ class Frame:
         scores: metrics per active push.
         step_cost_us: mean wall cost of one sim+estimator step [us].
         last_event: human-readable result of the last request (e.g. "push on arm_left_4_link").
+        config: the backend configuration in use.
+        robot_info: set on the first frame after a (re)build, else None.
     """
 
     seq: int
@@ -85,6 +140,7 @@ class Frame:
     step_cost_us: float
     last_event: str
     config: BackendConfig
+    robot_info: RobotInfo | None = None
 
 
 class SimLoop:
@@ -97,12 +153,16 @@ class SimLoop:
         publish_hz: float = 50.0,
         backend_factory: Callable[[BackendConfig], Any] = make_backend,
         realtime: bool = True,
+        frame_sink: Callable[[Frame], None] | None = None,
     ):
         self.config = config or BackendConfig()
         self.publish_hz = publish_hz
         self.realtime = realtime
         self.requests: queue.Queue = queue.Queue()
         self._factory = backend_factory
+        self._sink = frame_sink
+        self._robot_info: RobotInfo | None = None
+        self._info_pending = False
         self._frame: Frame | None = None
         self._cond = threading.Condition()
         self._stop = threading.Event()
@@ -162,8 +222,9 @@ class SimLoop:
         self._listeners.append(fn)
 
     @property
-    def robot(self):
-        return None if self._backend is None else self._backend.robot
+    def robot(self) -> RobotInfo | None:
+        """RobotInfo of the robot being simulated."""
+        return self._robot_info
 
     # ---- simulation thread ---------------------------------------------------------------
     def _build(self, config: BackendConfig) -> None:
@@ -188,6 +249,8 @@ class SimLoop:
             self._pick_meshes = {
                 k: trimesh.Trimesh(v.vertices_link, v.faces, process=False) for k, v in raw.items()
             }
+        self._robot_info = robot_info(robot, self._pick_meshes)
+        self._info_pending = True
         for fn in self._listeners:
             fn("rebuilt", robot)
 
@@ -197,6 +260,8 @@ class SimLoop:
         except Exception:
             self._error = traceback.format_exc()
             log.error(self._error)
+            if self._sink is not None:
+                self._sink(("error", self._error))
             self._ready.set()
             return
         self._publish()
@@ -210,7 +275,7 @@ class SimLoop:
                 wall_ref, steps_ref = time.perf_counter(), 0
                 dt = self._backend.dt
             now = time.perf_counter()
-            if self._paused or self._backend.fallen and False:
+            if self._paused:
                 due = 0
                 wall_ref, steps_ref = now, 0
             elif self.realtime:
@@ -223,10 +288,14 @@ class SimLoop:
                 due = 20
             if due > 0:
                 t0 = time.perf_counter()
-                for _ in range(due):
+                done = 0
+                while done < due:
                     self._step_once()
-                steps_ref += due
-                self._cost_window.append(((time.perf_counter() - t0) / due) * 1e6)
+                    done += 1
+                    if time.perf_counter() >= next_pub:  # never let a batch delay a frame
+                        break
+                steps_ref += done
+                self._cost_window.append(((time.perf_counter() - t0) / done) * 1e6)
             now = time.perf_counter()
             if now >= next_pub:
                 self._publish()
@@ -415,6 +484,8 @@ class SimLoop:
                 self._last_event = f"rebuild failed ({exc}); kept the previous robot"
                 log.exception("rebuild failed")
             return True
+        elif isinstance(req, rq.Stop):
+            self._stop.set()
         elif isinstance(req, rq.LoadScenario):
             self._load_scenario(req.path)
             return True
@@ -481,11 +552,140 @@ class SimLoop:
             step_cost_us=float(np.mean(self._cost_window)) if self._cost_window else 0.0,
             last_event=self._last_event,
             config=self.config,
+            robot_info=self._robot_info if self._info_pending else None,
         )
+        self._info_pending = False
+        if self._sink is not None:
+            self._sink(frame)
         with self._cond:
             self._frame = frame
             self.stats["frames"] += 1
             self._cond.notify_all()
 
 
-__all__ = ["Frame", "PushView", "SensorView", "SimLoop"]
+def _child_main(config, publish_hz, req_q, conn) -> None:
+    """Entry point of the simulation process."""
+    import faulthandler
+
+    faulthandler.enable()
+
+    def sink(obj) -> None:
+        try:
+            conn.send(obj)
+        except (BrokenPipeError, EOFError, OSError):
+            loop._stop.set()
+
+    loop = SimLoop(config, publish_hz=publish_hz, frame_sink=sink)
+    loop.requests = req_q
+    loop._run()
+    try:
+        conn.send(("stopped", loop.stats))
+        conn.close()
+    except OSError:
+        pass
+
+
+class SimProcess:
+    """Same interface as SimLoop, but the simulation runs in its own process (own core, own GIL).
+
+    On a 2-core machine this keeps the 1 kHz simulation + estimator loop from competing with the
+    drawing thread and viser's event loop for one interpreter lock. Requests are pickled to the
+    child through a queue; frames come back through a pipe at publish_hz.
+    """
+
+    def __init__(self, config: BackendConfig | None = None, *, publish_hz: float = 50.0):
+        import multiprocessing as mp
+
+        self.config = config or BackendConfig()
+        self.publish_hz = publish_hz
+        self._ctx = mp.get_context("spawn")
+        self.requests = self._ctx.Queue()
+        self._frame: Frame | None = None
+        self._robot: RobotInfo | None = None
+        self._cond = threading.Condition()
+        self._error = ""
+        self._proc = None
+        self._reader: threading.Thread | None = None
+        self.stats = {"frames": 0}
+        self.child_stats: dict = {}
+
+    def start(self, timeout: float = 180.0) -> None:
+        parent, child = self._ctx.Pipe(duplex=False)
+        self._conn = parent
+        self._proc = self._ctx.Process(
+            target=_child_main,
+            args=(self.config, self.publish_hz, self.requests, child),
+            name="proprioscope-sim",
+            daemon=True,
+        )
+        self._proc.start()
+        child.close()
+        self._reader = threading.Thread(target=self._read, name="sim-reader", daemon=True)
+        self._reader.start()
+        with self._cond:
+            self._cond.wait_for(lambda: self._frame is not None or self._error, timeout)
+        if self._frame is None:
+            self.stop()
+            raise RuntimeError("simulation process failed to start:\n" + self._error)
+
+    def _read(self) -> None:
+        while True:
+            try:
+                obj = self._conn.recv()
+            except (EOFError, OSError):
+                with self._cond:
+                    if not self._error:
+                        self._error = "simulation process ended"
+                    self._cond.notify_all()
+                return
+            if isinstance(obj, tuple):
+                if obj[0] == "error":
+                    self._error = obj[1]
+                elif obj[0] == "stopped":
+                    self.child_stats = obj[1]
+                with self._cond:
+                    self._cond.notify_all()
+                continue
+            with self._cond:
+                if obj.robot_info is not None:
+                    self._robot = obj.robot_info
+                self._frame = obj
+                self.stats["frames"] += 1
+                self._cond.notify_all()
+
+    def submit(self, request: rq.Request) -> None:
+        self.requests.put(request)
+
+    def latest(self) -> Frame | None:
+        return self._frame
+
+    def wait_frame(self, after_seq: int, timeout: float = 1.0) -> Frame | None:
+        with self._cond:
+            self._cond.wait_for(
+                lambda: self._frame is not None and self._frame.seq > after_seq, timeout
+            )
+            return self._frame
+
+    @property
+    def robot(self) -> RobotInfo | None:
+        return self._robot
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        try:
+            self.requests.put(rq.Stop())
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout=10)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5)
+        self._proc = None
+
+
+__all__ = ["Frame", "PushView", "RobotInfo", "SensorView", "SimLoop", "SimProcess"]

@@ -22,6 +22,7 @@ FT_COLOR = (170, 50, 210)  # external wrench seen by each F/T sensor
 ROBOT_COLOR_SCALE = 1.0
 DETECTED_TINT = (110, 165, 255)
 COLLISION_COLOR = (60, 200, 90)
+POSE_EPS = 2e-6  # pose change below which a node is not re-sent [m, rotation matrix entries]
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -65,6 +66,7 @@ class SceneView:
         self._overlays: dict[str, object] = {}
         self._labels: dict[str, viser.LabelHandle] = {}
         self.layers = Layers()
+        self._sent: dict[str, np.ndarray] = {}
         self.scene.add_grid("/floor", width=6.0, height=6.0, cell_size=0.25, position=(0, 0, 0))
         self.scene.set_up_direction("+z")
 
@@ -83,6 +85,7 @@ class SceneView:
         self.collision_handles.clear()
         self._base_colors.clear()
         self._tints.clear()
+        self._sent.clear()
         for link, m in visual.items():
             h = self.scene.add_mesh_simple(
                 f"/robot/{link}",
@@ -126,8 +129,10 @@ class SceneView:
             )
             self._overlays[key] = h
         else:
-            h.points = pts
-            h.visible = visible
+            if len(segments) or h.visible:
+                h.points = pts
+            if h.visible != visible:
+                h.visible = visible
 
     def _overlay_points(self, key: str, points: np.ndarray, color, size: float) -> None:
         h = self._overlays.get(key)
@@ -145,8 +150,10 @@ class SceneView:
             )
             self._overlays[key] = h
         else:
-            h.points = pts
-            h.visible = visible
+            if len(points) or h.visible:
+                h.points = pts
+            if h.visible != visible:
+                h.visible = visible
 
     def _label(self, key: str, text: str, position, visible: bool = True) -> None:
         h = self._labels.get(key)
@@ -163,7 +170,17 @@ class SceneView:
         if h.text != text and text:
             h.text = text
         h.position = tuple(float(x) for x in position)
-        h.visible = visible
+        if h.visible != visible:
+            h.visible = visible
+
+    def _set_pose(self, key: str, handle, pose: np.ndarray) -> None:
+        """Send a node pose only when it moved (viser's own check is costly per call)."""
+        last = self._sent.get(key)
+        if last is not None and np.max(np.abs(last - pose)) < POSE_EPS:
+            return
+        self._sent[key] = pose.copy()
+        handle.position = pose[:3, 3]
+        handle.wxyz = wxyz_of(pose[:3, :3])
 
     def draw(self, frame) -> None:
         """Update every node from a simulation Frame (call from one thread only)."""
@@ -178,8 +195,7 @@ class SceneView:
                 pose = frame.link_poses_world.get(link)
                 if pose is None:
                     continue
-                h.position = pose[:3, 3]
-                h.wxyz = wxyz_of(pose[:3, :3])
+                self._set_pose(link, h, pose)
                 tint = (
                     UNSURE_COLOR
                     if link in unsure
@@ -195,8 +211,7 @@ class SceneView:
             for link, h in self.collision_handles.items():
                 pose = frame.link_poses_world.get(link)
                 if pose is not None and lay.collision:
-                    h.position = pose[:3, 3]
-                    h.wxyz = wxyz_of(pose[:3, :3])
+                    self._set_pose("c:" + link, h, pose)
                 if h.visible != lay.collision:
                     h.visible = lay.collision
 
