@@ -1,0 +1,191 @@
+"""Map MuJoCo state and sensor data into the estimator's conventions (and back).
+
+MuJoCo free joint: qpos = [p_world, quat w x y z, joints in MuJoCo order], qvel = [linear velocity
+of the base origin in WORLD axes, angular velocity in BASE axes, joints]. Pinocchio free flyer:
+q = [p_world, quat x y z w, joints in ``robot.joint_names`` order], v = [linear and angular
+velocity in BASE axes, joints]. With R the base orientation, v = T qvel for the orthogonal
+T = blockdiag(R^T, I, P) (P reorders the joints), and the same T maps generalized forces:
+f_pin = T f_mj (power f . v is invariant because T is orthogonal).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .mjmodel import BuiltModel
+
+
+def quat_wxyz_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of a unit quaternion w x y z."""
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, np.asarray(quat_wxyz, dtype=float))
+    return out.reshape(3, 3)
+
+
+class Bridge:
+    """State and force maps between one ``BuiltModel`` and the estimator's ``RobotModel``.
+
+    In ``fixed`` mode (no free joint) the base pose is the constant ``base_pose`` and the base
+    velocity is zero.
+    """
+
+    def __init__(self, built: BuiltModel, robot, base_pose=None) -> None:
+        self.built = built
+        self.nq, self.nv, self.nj = robot.nq, robot.nv, robot.nj
+        self.qadr = built.qadr
+        self.dadr = built.dadr
+        self.free = built.free
+        if base_pose is None:
+            base_pose = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+        self.base_pos = np.asarray(base_pose[0], dtype=float).copy()
+        self.base_quat_wxyz = np.asarray(base_pose[1], dtype=float).copy()
+
+    def base_rotation(self, qpos: np.ndarray) -> np.ndarray:
+        """Base orientation (3x3, base to world)."""
+        if self.free:
+            return quat_wxyz_to_matrix(qpos[3:7])
+        return quat_wxyz_to_matrix(self.base_quat_wxyz)
+
+    def q_pin(self, qpos: np.ndarray) -> np.ndarray:
+        """(nq,) Pinocchio configuration from MuJoCo qpos."""
+        q = np.empty(self.nq)
+        if self.free:
+            q[:3] = qpos[:3]
+            w = qpos[3:7]
+        else:
+            q[:3] = self.base_pos
+            w = self.base_quat_wxyz
+        q[3:6] = w[1:4]
+        q[6] = w[0]
+        q[7:] = qpos[self.qadr]
+        return q
+
+    def v_pin(self, qpos: np.ndarray, qvel: np.ndarray, rotation=None) -> np.ndarray:
+        """(nv,) Pinocchio LOCAL velocity from MuJoCo qvel."""
+        v = np.zeros(self.nv)
+        if self.free:
+            R = self.base_rotation(qpos) if rotation is None else rotation
+            v[:3] = R.T @ qvel[:3]
+            v[3:6] = qvel[3:6]
+        v[6:] = qvel[self.dadr]
+        return v
+
+    def force_pin(self, f_mj: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """(nv,) generalized force in Pinocchio convention from a MuJoCo generalized force.
+
+        In fixed mode the base rows are left zero (MuJoCo has no base dofs).
+        """
+        f = np.zeros(self.nv)
+        if self.free:
+            f[:3] = rotation.T @ f_mj[:3]
+            f[3:6] = f_mj[3:6]
+        f[6:] = f_mj[self.dadr]
+        return f
+
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray, q: np.ndarray, v=None) -> None:
+        """Write a Pinocchio (q, v) into MuJoCo qpos / qvel (in place; robot part only)."""
+        if self.free:
+            qpos[:3] = q[:3]
+            qpos[3] = q[6]
+            qpos[4:7] = q[3:6]
+        qpos[self.qadr] = q[7:]
+        if v is not None:
+            if self.free:
+                R = quat_wxyz_to_matrix(np.r_[q[6], q[3:6]])
+                qvel[:3] = R @ v[:3]
+                qvel[3:6] = v[3:6]
+            qvel[self.dadr] = v[6:]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ChannelNoise:
+    """Corruption of one measurement channel.
+
+    Attributes:
+        std: white Gaussian noise standard deviation (channel unit).
+        bias: constant offset added to every element (channel unit).
+        delay: delay in ticks (the value measured ``delay`` steps earlier is returned).
+    """
+
+    std: float = 0.0
+    bias: float = 0.0
+    delay: int = 0
+
+    @property
+    def active(self) -> bool:
+        return self.std != 0.0 or self.bias != 0.0 or self.delay != 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class NoiseConfig:
+    """Seeded corruption per channel: q [rad, m], v [rad/s, m/s], tau [N m], ft [N, N m].
+
+    The base quaternion is perturbed by a small rotation of std ``q.std`` [rad] and kept unit.
+    """
+
+    q: ChannelNoise = field(default_factory=ChannelNoise)
+    v: ChannelNoise = field(default_factory=ChannelNoise)
+    tau: ChannelNoise = field(default_factory=ChannelNoise)
+    ft: ChannelNoise = field(default_factory=ChannelNoise)
+    seed: int = 0
+
+    @property
+    def active(self) -> bool:
+        return self.q.active or self.v.active or self.tau.active or self.ft.active
+
+
+class NoiseModel:
+    """Applies a ``NoiseConfig`` to a stream of clean measurements (stateful: delay buffers)."""
+
+    CHANNELS = ("q", "v", "tau", "ft")
+
+    def __init__(self, config: NoiseConfig) -> None:
+        self.config = config
+        self.rng = np.random.default_rng(config.seed)
+        self.buffers: dict[str, list[np.ndarray]] = {c: [] for c in self.CHANNELS}
+
+    def apply(self, channel: str, clean: np.ndarray | None) -> np.ndarray | None:
+        """Corrupted copy of one channel's clean value (call once per tick per channel)."""
+        if clean is None:
+            return None
+        cfg: ChannelNoise = getattr(self.config, channel)
+        if not cfg.active:
+            return clean
+        buf = self.buffers[channel]
+        buf.append(np.array(clean, dtype=float))
+        if len(buf) > cfg.delay + 1:
+            buf.pop(0)
+        x = buf[0].copy()
+        if channel == "q":
+            noise = cfg.std * self.rng.standard_normal(x.shape[0] - 1) if cfg.std else None
+            x[:3] += cfg.bias + (noise[:3] if noise is not None else 0.0)
+            x[7:] += cfg.bias + (noise[6:] if noise is not None else 0.0)
+            if noise is not None:
+                x[3:7] = _perturb_quat_xyzw(x[3:7], noise[3:6])
+        else:
+            x += cfg.bias
+            if cfg.std:
+                x += cfg.std * self.rng.standard_normal(x.shape)
+        return x
+
+
+def _perturb_quat_xyzw(q_xyzw: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-15:
+        return q_xyzw
+    axis = rotvec / angle
+    dq = np.r_[axis * np.sin(0.5 * angle), np.cos(0.5 * angle)]
+    x1, y1, z1, w1 = q_xyzw
+    x2, y2, z2, w2 = dq
+    out = np.array(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ]
+    )
+    return out / np.linalg.norm(out)

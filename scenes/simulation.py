@@ -1,0 +1,499 @@
+"""The MuJoCo simulation of a humanoid: controller, pushes, impactors, sensors and ground truth.
+
+One ``Simulation.step`` is one physics tick k of length dt, split as MuJoCo's ``mj_step1`` /
+``mj_step2``: the state (q_k, v_k) is read, the controller and the pushes act, then contact forces,
+F/T readings (which need the acceleration of tick k) and the integration to k+1 are computed.
+``measurement()`` and ``truth()`` both describe tick k: q_k, v_k, the torque applied during the
+tick, the F/T readings and the external forces of the tick. ``time`` is the time of the next
+tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .bridge import Bridge, NoiseConfig, NoiseModel
+from .controller import MotionConfig, StandingController
+from .impacts import Impact
+from .mjmodel import MODES, ImpactorSpec, TableSpec, build_model
+from .pushes import ActivePush, Push
+from .robots import sim_data_for
+from .truth import GroundTruth, TrueContact
+
+FALL_HEIGHT_RATIO = 0.6
+FALL_TILT_DEG = 45.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Table:
+    """A table top the hands can rest on.
+
+    Attributes:
+        center_xy: (2,) world position of the top's centre [m].
+        size: (3,) full extents [m] (z = thickness).
+        top: height of the top surface [m]; None = automatic: the lowest point of the robot's
+            geometry above the table footprint in the initial posture, raised by ``press``.
+        press: [m] how far the automatic top sits above that lowest point (the arms then press).
+        name: label.
+    """
+
+    center_xy: tuple[float, float]
+    size: tuple[float, float, float] = (0.4, 0.8, 0.05)
+    top: float | None = None
+    press: float = 0.003
+    name: str = ""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """Configuration of a ``Simulation``.
+
+    Attributes:
+        robot: "talos", "g1" or a URDF path.
+        mode: "standing", "floating" or "fixed".
+        sensors: F/T layout ("none" | "distal" | "paper" | list of estimator FTSensorSpec).
+        dt: physics step [s].
+        seed: seed of the measurement noise.
+        motion: scripted motion.
+        tables: tables in the scene.
+        impacts: sphere throws (one impactor body each).
+        noise: measurement corruption (``NoiseConfig.seed`` is replaced by ``seed``).
+        settle: time simulated by ``reset()`` before t = 0 so the feet have settled [s].
+        kp_scale: scale of the nominal PD stiffness (the inertia bound still applies).
+    """
+
+    robot: str = "talos"
+    mode: str = "standing"
+    sensors: object = "paper"
+    dt: float = 1e-3
+    seed: int = 0
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    tables: tuple[Table, ...] = ()
+    impacts: tuple[Impact, ...] = ()
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    settle: float = 0.3
+    kp_scale: float = 1.0
+
+
+class Simulation:
+    """A humanoid in MuJoCo that the estimator can be run against. Not thread-safe.
+
+    Args:
+        config: the simulation configuration.
+        robot: an estimator RobotModel to reuse (must match ``config.robot`` / ``sensors``).
+    """
+
+    def __init__(self, config: SimConfig | None = None, robot=None) -> None:
+        from estimator import load_robot
+
+        self.config = config = config or SimConfig()
+        if config.mode not in MODES:
+            raise ValueError(f"unknown mode {config.mode!r}; valid choices: {', '.join(MODES)}")
+        if not (config.dt > 0):
+            raise ValueError(f"dt must be > 0, got {config.dt}")
+        self.robot = robot if robot is not None else load_robot(config.robot, config.sensors)
+        self.sim_data = sim = sim_data_for(self.robot)
+        if config.mode == "standing" and not sim.feet:
+            raise ValueError(
+                f"robot {self.robot.name!r} has no feet defined for standing; "
+                "valid modes for it: floating, fixed"
+            )
+        unknown = sorted(set(sim.posture) - set(self.robot.joint_names))
+        if unknown:
+            raise ValueError(f"posture names unknown joints {unknown}")
+        self.posture = np.array([sim.posture.get(n, 0.0) for n in self.robot.joint_names])
+        for imp in config.impacts:
+            self.robot.link_frame_id(imp.link)  # raises with the valid names
+        self._base_pose = self._initial_base_pose()
+        tables = self._resolve_tables(config.tables)
+        self.tables = tables
+        self.built = build_model(
+            self.robot,
+            mode=config.mode,
+            feet=sim.feet,
+            dt=config.dt,
+            tables=tables,
+            impactors=tuple(ImpactorSpec(radius=i.radius, mass=i.mass) for i in config.impacts),
+            base_pose=self._base_pose,
+        )
+        self.model = self.built.model
+        self.data = mujoco.MjData(self.model)
+        self.bridge = Bridge(self.built, self.robot, base_pose=self._base_pose)
+        s_idx = [np.arange(a, a + 6) for a in self.built.sensor_adr]
+        self._ft_idx = np.concatenate(s_idx) if s_idx else np.zeros(0, dtype=int)
+        self._link_of_body = {b: n for n, b in self.built.body.items()}
+        self._qfrc_tmp = np.zeros(self.model.nv)
+        self.reset()
+
+    # ------------------------------------------------------------------ setup
+    def _initial_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Base pose that puts the sole bottoms on z = 0 in the posture (fixed: 0.1 m higher)."""
+        feet = self.sim_data.feet
+        built = build_model(self.robot, mode="standing" if feet else "floating", feet=feet)
+        m, d = built.model, mujoco.MjData(built.model)
+        d.qpos[built.qadr] = self.posture
+        d.qpos[3] = 1.0
+        mujoco.mj_kinematics(m, d)
+        if built.sole_sites:
+            zmin = min(float(d.site_xpos[s][2]) for s in built.sole_sites.values())
+        else:
+            zmin = min(float(d.xpos[b][2]) for b in built.body.values()) - 0.05
+        z = -zmin + (0.1 if self.config.mode == "fixed" else 0.0)
+        self._probe = (built, d)
+        return np.array([0.0, 0.0, z]), np.array([1.0, 0.0, 0.0, 0.0])
+
+    def _resolve_tables(self, tables: tuple[Table, ...]) -> tuple[TableSpec, ...]:
+        out = []
+        built, d = self._probe
+        for tab in tables:
+            top = tab.top
+            if top is None:
+                top = self._lowest_point_above(built, d, tab) + tab.press
+            cx, cy = tab.center_xy
+            sx, sy, sz = tab.size
+            out.append(TableSpec(center=(cx, cy, top - 0.5 * sz), size=(sx, sy, sz)))
+        return tuple(out)
+
+    def _lowest_point_above(self, built, d, tab: Table) -> float:
+        base_z = self._base_pose[0][2]
+        feet = set(self.sim_data.feet)
+        cx, cy = tab.center_xy
+        sx, sy, _ = tab.size
+        best = math.inf
+        for p in self.robot.collision.pieces:
+            if p.link in feet:
+                continue
+            b = built.body[p.link]
+            R = d.xmat[b].reshape(3, 3)
+            verts = np.asarray(p.trimesh_piece().vertices)
+            pl = p.placement_link
+            w = (verts @ pl.rotation.T + pl.translation) @ R.T + d.xpos[b]
+            inside = (np.abs(w[:, 0] - cx) <= 0.5 * sx) & (np.abs(w[:, 1] - cy) <= 0.5 * sy)
+            if np.any(inside):
+                best = min(best, float(w[inside, 2].min()) + base_z)
+        if not math.isfinite(best):
+            raise ValueError(
+                f"table at {tab.center_xy} with size {tab.size[:2]} has no robot geometry above "
+                "it; move it under the hands or give its top height"
+            )
+        return best
+
+    def reset(self) -> None:
+        """Back to the posture, settle the contacts for ``config.settle`` s, set time to 0."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        if self.built.free:
+            d.qpos[:3] = self._base_pose[0]
+            d.qpos[3:7] = self._base_pose[1]
+        d.qpos[self.built.qadr] = self.posture
+        for i, adr in enumerate(self.built.impactor_qadr):
+            d.qpos[adr : adr + 3] = [0.0, 20.0 + 2 * i, 1.0]
+            d.qpos[adr + 3 : adr + 7] = [1.0, 0.0, 0.0, 0.0]
+        mujoco.mj_forward(m, d)
+        self.controller = StandingController(
+            self.built,
+            d,
+            self.robot,
+            self.sim_data,
+            mode=self.config.mode,
+            motion=self.config.motion,
+            posture=self.posture,
+            kp_scale=self.config.kp_scale,
+        )
+        self.pushes: dict[int, ActivePush] = {}
+        self._next_push_id = 0
+        self._launched = [False] * len(self.config.impacts)
+        self.events: list[tuple[float, str, str]] = []
+        self.fallen = False
+        self.diverged = False
+        self._tick = None
+        self._truth = None
+        self._z0 = float(d.xpos[self.built.base_body][2])
+        noise = self.config.noise
+        self._noise = NoiseModel(
+            NoiseConfig(q=noise.q, v=noise.v, tau=noise.tau, ft=noise.ft, seed=self.config.seed)
+        )
+        settle = self.config.settle if self.config.mode == "standing" else 0.0
+        motion = self.controller.motion
+        self.controller.motion = MotionConfig()
+        for _ in range(int(round(settle / self.config.dt))):
+            self._physics_tick(record=False)
+        self.controller.motion = motion
+        d.time = 0.0
+        self._z0 = float(d.xpos[self.built.base_body][2])
+        self._tick = None
+        self._noise_cache = None
+
+    # ------------------------------------------------------------------ stepping
+    @property
+    def time(self) -> float:
+        """Time of the next tick [s]."""
+        return float(self.data.time)
+
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics ticks."""
+        for _ in range(n):
+            self._physics_tick(record=True)
+
+    def _physics_tick(self, record: bool) -> None:
+        m, d, b = self.model, self.data, self.built
+        t = float(d.time)
+        if record and self.config.impacts:
+            self._launch_impacts(t)
+        mujoco.mj_step1(m, d)
+        R = d.xmat[b.base_body].reshape(3, 3).copy()
+        if record:
+            q = self.bridge.q_pin(d.qpos)
+            v = self.bridge.v_pin(d.qpos, d.qvel, R)
+        tau = self.controller.torques(d, t)
+        d.ctrl[:] = tau
+        applied = self._apply_pushes(t) if self.pushes else ()
+        mujoco.mj_step2(m, d)
+        if record:
+            ft = d.sensordata[self._ft_idx].reshape(-1, 6)
+            self._tick = (t, q, v, tau, ft, R, applied)
+            self._truth = None
+            self._noise_cache = None
+            self._check_fall(t)
+
+    def _check_fall(self, t: float) -> None:
+        d, b = self.data, self.built
+        if self.fallen:
+            return
+        bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.isfinite(d.qacc[0])
+        if bad:
+            self.diverged = self.fallen = True
+            self.events.append((t, "diverged", "MuJoCo reported a bad acceleration"))
+            return
+        if self.config.mode != "standing":
+            return
+        z = float(d.xpos[b.base_body][2])
+        up = float(d.xmat[b.base_body][8])
+        if z < FALL_HEIGHT_RATIO * self._z0 or up < math.cos(math.radians(FALL_TILT_DEG)):
+            self.fallen = True
+            self.events.append((t, "fall", f"base height {z:.3f} m, tilt cos {up:.2f}"))
+
+    # ------------------------------------------------------------------ pushes
+    def add_push(self, push: Push) -> int:
+        """Start a push; returns its id. The point is carried along with the link."""
+        self.robot.link_frame_id(push.link)  # raises with valid names
+        d = self.data
+        body = self.built.body[push.link]
+        if push.point_link is not None:
+            p_link = np.asarray(push.point_link, dtype=float)
+        else:
+            R = d.xmat[body].reshape(3, 3)
+            p_link = R.T @ (np.asarray(push.point_world, dtype=float) - d.xpos[body])
+        pid = self._next_push_id
+        self._next_push_id += 1
+        start = self.time if push.start is None else float(push.start)
+        self.pushes[pid] = ActivePush(
+            id=pid,
+            push=push,
+            body=body,
+            point_link=p_link,
+            start=start,
+            force=np.asarray(push.force_world, dtype=float),
+        )
+        return pid
+
+    def remove_push(self, pid: int) -> None:
+        """Stop and forget a push (unknown ids are ignored)."""
+        self.pushes.pop(pid, None)
+
+    def clear_pushes(self) -> None:
+        self.pushes.clear()
+
+    def _apply_pushes(self, t: float):
+        d = self.data
+        d.xfrc_applied[:] = 0.0
+        applied = []
+        done = []
+        for pid, ap in self.pushes.items():
+            s = ap.scale(t)
+            if t >= ap.end():
+                done.append(pid)
+            if s == 0.0:
+                continue
+            R = d.xmat[ap.body].reshape(3, 3)
+            p = d.xpos[ap.body] + R @ ap.point_link
+            f = s * (R @ ap.force if ap.push.frame == "link" else ap.force)
+            d.xfrc_applied[ap.body, :3] += f
+            d.xfrc_applied[ap.body, 3:] += np.cross(p - d.xipos[ap.body], f)
+            applied.append((ap.push.link, p, f, ap.push.name or f"push{pid}", ap.body))
+        for pid in done:
+            del self.pushes[pid]
+        if not applied:
+            d.xfrc_applied[:] = 0.0
+        return tuple(applied)
+
+    def _launch_impacts(self, t: float) -> None:
+        d = self.data
+        for i, imp in enumerate(self.config.impacts):
+            if self._launched[i] or t < imp.start:
+                continue
+            self._launched[i] = True
+            aim = self.link_geometry_center(imp.link) + np.asarray(imp.offset_world, dtype=float)
+            u = np.asarray(imp.direction, dtype=float)
+            u = u / np.linalg.norm(u)
+            qa, da = self.built.impactor_qadr[i], self.built.impactor_dadr[i]
+            d.qpos[qa : qa + 3] = aim - u * (imp.distance + imp.radius)
+            d.qpos[qa + 3 : qa + 7] = [1.0, 0.0, 0.0, 0.0]
+            d.qvel[da : da + 3] = u * imp.speed
+            d.qvel[da + 3 : da + 6] = 0.0
+            self.events.append((t, "launch", imp.name or f"impactor_{i}"))
+
+    # ------------------------------------------------------------------ outputs
+    def measurement(self, noise: bool = True):
+        """The last tick as an ``estimator.Measurement`` (what real sensors give, nothing else).
+
+        Args:
+            noise: apply ``config.noise`` (False gives the clean values).
+        """
+        from estimator.types import Measurement
+
+        if self._tick is None:
+            raise RuntimeError("call step() before measurement()")
+        t, q, v, tau, ft, _, _ = self._tick
+        ft_out = ft if ft.shape[0] else None
+        if noise and self.config.noise.active:
+            if self._noise_cache is None:
+                nm = self._noise
+                self._noise_cache = (
+                    nm.apply("q", q),
+                    nm.apply("v", v),
+                    nm.apply("tau", tau),
+                    nm.apply("ft", ft_out),
+                )
+            q, v, tau, ft_out = self._noise_cache
+        return Measurement(
+            t=t,
+            q=q.copy(),
+            v=v.copy(),
+            tau=tau.copy(),
+            ft=None if ft_out is None else ft_out.copy(),
+        )
+
+    def true_tau_ext(self) -> np.ndarray:
+        """(nv,) true generalized external force of the last tick, Pinocchio convention.
+
+        Cheaper than ``truth()`` (no contact list) in free-base modes.
+        """
+        if self._truth is not None:
+            return self._truth.tau_ext
+        if not self.built.free:
+            return self.truth().tau_ext
+        m, d = self.model, self.data
+        _, _, _, _, _, R, applied = self._tick
+        f = self._qfrc_tmp
+        f[:] = d.qfrc_constraint
+        for _, p, force, _, body in applied:
+            mujoco.mj_applyFT(m, d, force, np.zeros(3), p, body, f)
+        return self.bridge.force_pin(f, R)
+
+    def truth(self) -> GroundTruth:
+        """Every external contact of the last tick and the true generalized external force."""
+        if self._truth is not None:
+            return self._truth
+        if self._tick is None:
+            raise RuntimeError("call step() before truth()")
+        m, d, b = self.model, self.data, self.built
+        t, _, _, _, _, R, applied = self._tick
+        contacts = []
+        wrench6 = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom[0]), int(c.geom[1])
+            r1, r2 = g1 in b.geom_link, g2 in b.geom_link
+            if r1 == r2 or c.efc_address < 0:
+                continue
+            mujoco.mj_contactForce(m, d, i, wrench6)
+            frame = c.frame.reshape(3, 3)
+            f_on_2 = frame.T @ wrench6[:3]
+            m_on_2 = frame.T @ wrench6[3:]
+            robot_geom, other, sign = (g2, g1, 1.0) if r2 else (g1, g2, -1.0)
+            kind = b.env_kind.get(other, "floor")
+            src = m.geom(other).name
+            contacts.append(
+                TrueContact(
+                    link=b.geom_link[robot_geom],
+                    point_world=np.array(c.pos),
+                    wrench_world=sign * np.r_[f_on_2, m_on_2],
+                    kind=kind,
+                    source=src,
+                )
+            )
+        for link, p, force, name, _ in applied:
+            contacts.append(
+                TrueContact(
+                    link=link,
+                    point_world=np.array(p),
+                    wrench_world=np.r_[force, 0.0, 0.0, 0.0],
+                    kind="push",
+                    source=name,
+                )
+            )
+        if b.free:
+            tau_ext = None
+            self._truth = GroundTruth(t=t, contacts=tuple(contacts), tau_ext=np.zeros(0))
+            tau_ext = self.true_tau_ext()
+        else:
+            f = self._qfrc_tmp
+            f[:] = d.qfrc_constraint
+            for _, p, force, _, body in applied:
+                mujoco.mj_applyFT(m, d, force, np.zeros(3), p, body, f)
+            tau_ext = self.bridge.force_pin(f, R)
+            pb = d.xpos[b.base_body]
+            for c in contacts:
+                F, M = c.wrench_world[:3], c.wrench_world[3:]
+                tau_ext[:3] += R.T @ F
+                tau_ext[3:6] += R.T @ (np.cross(c.point_world - pb, F) + M)
+        self._truth = GroundTruth(t=t, contacts=tuple(contacts), tau_ext=tau_ext)
+        return self._truth
+
+    # ------------------------------------------------------------------ geometry queries
+    def link_poses_world(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """URDF link -> (position (3,), quaternion w x y z (4,)) in world, for drawing."""
+        d = self.data
+        return {n: (d.xpos[bid].copy(), d.xquat[bid].copy()) for n, bid in self.built.body.items()}
+
+    def link_geometry_center(self, link: str) -> np.ndarray:
+        """(3,) world centre of the axis-aligned box around the link's collision geometry."""
+        self.robot.link_frame_id(link)
+        d = self.data
+        body = self.built.body[link]
+        R = d.xmat[body].reshape(3, 3)
+        pts = []
+        for p in self.robot.collision.pieces_of_link(link):
+            v = np.asarray(p.trimesh_piece().vertices)
+            pl = p.placement_link
+            pts.append((v @ pl.rotation.T + pl.translation) @ R.T + d.xpos[body])
+        if not pts:
+            return d.xpos[body].copy()
+        allp = np.vstack(pts)
+        return 0.5 * (allp.min(axis=0) + allp.max(axis=0))
+
+    def ray_cast(self, origin_world, direction_world):
+        """First robot link hit by a ray: (link name, hit point world) or (None, None)."""
+        m, d = self.model, self.data
+        o = np.asarray(origin_world, dtype=float)
+        u = np.asarray(direction_world, dtype=float)
+        n = float(np.linalg.norm(u))
+        if n == 0.0:
+            return None, None
+        u = u / n
+        geomid = np.array([-1], dtype=np.int32)
+        group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+        dist = mujoco.mj_ray(m, d, o, u, group, 1, -1, geomid)
+        g = int(geomid[0])
+        if g < 0 or dist < 0 or g not in self.built.geom_link:
+            return None, None
+        return self.built.geom_link[g], o + dist * u
