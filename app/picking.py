@@ -63,6 +63,15 @@ def nearest_surface_point(
     return pose_world_link[:3, :3] @ best + pose_world_link[:3, 3]
 
 
+def ray_distance(point_world, origin_world, direction_world) -> float:
+    """Distance [m] from a point to a ray (to its origin if the point lies behind it)."""
+    p = np.asarray(point_world, float) - np.asarray(origin_world, float)
+    d = np.asarray(direction_world, float)
+    d = d / max(float(np.linalg.norm(d)), 1e-12)
+    s = max(float(p @ d), 0.0)
+    return float(np.linalg.norm(p - s * d))
+
+
 def pick(
     meshes: dict[str, trimesh.Trimesh],
     poses_world: dict[str, np.ndarray],

@@ -25,9 +25,11 @@ from app import requests as rq
 from app.backend import BackendConfig, SensorView, TrueContactView, make_backend
 from app.interaction import PushCommand, PushSettings, click_push, drag_force, pick_hit
 from app.metrics import ContactScore, score_push
-from app.picking import nearest_surface_point, pick
+from app.picking import nearest_surface_point, pick, ray_distance
 
 log = logging.getLogger(__name__)
+
+GRAZE_M = 0.03  # a click whose ray passes this close to a link's collision hull still pushes it
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -378,6 +380,8 @@ class SimLoop:
                 fallback = nearest_surface_point(
                     mesh, poses[req.clicked_link], req.ray_origin_world, req.ray_direction_world
                 )
+                if ray_distance(fallback, req.ray_origin_world, req.ray_direction_world) > GRAZE_M:
+                    fallback = None  # the ray passes nowhere near the link: not a graze
         return pick_hit(req.clicked_link, link, point, fallback)
 
     def _link_set(self) -> set[str]:

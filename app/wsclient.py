@@ -55,6 +55,9 @@ def camera_message(position, look_at, *, fov=0.9, width=1280, height=800) -> vm.
     )
 
 
+SCENE_UPDATES = {"SetPositionMessage", "SetOrientationMessage", "SceneNodeUpdateMessage"}
+
+
 class ScriptedClient:
     """Runs its own asyncio loop in a thread; methods are callable from any thread."""
 
@@ -66,6 +69,7 @@ class ScriptedClient:
             lambda: collections.deque(maxlen=400)
         )
         self.bytes_received = 0
+        self.scene_batch_times: collections.deque = collections.deque(maxlen=1000)
         self.types: collections.Counter = collections.Counter()
         self.messages_received = 0
         self.closed = threading.Event()
@@ -96,9 +100,14 @@ class ScriptedClient:
                     continue
                 self.bytes_received += len(raw)
                 now = time.perf_counter()
+                scene = False
                 for m in decode_frame(raw):
                     self.messages_received += 1
+                    scene |= m.get("type") in SCENE_UPDATES
                     self._handle(m, now)
+                if scene:
+                    with self._lock:
+                        self.scene_batch_times.append(now)
         except websockets.ConnectionClosed:
             pass
         finally:
@@ -162,6 +171,17 @@ class ScriptedClient:
         if len(ts) < 2 or ts[-1] <= ts[0]:
             return 0.0
         return (len(ts) - 1) / (ts[-1] - ts[0])
+
+    def scene_rate_hz(self, window_s: float = 3.0) -> float:
+        """Websocket frames carrying scene updates received per second over the last window."""
+        with self._lock:
+            ts = list(self.scene_batch_times)
+        if not ts:
+            return 0.0
+        recent = [t for t in ts if t >= ts[-1] - window_s]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / (recent[-1] - recent[0])
 
     def close(self) -> None:
         if self._ws is not None:

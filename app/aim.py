@@ -1,0 +1,60 @@
+"""Aiming helpers for scripted clients (tests, soak): rays onto a link, pixel projection."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from app.picking import pick
+
+
+def _meshes(robot_info) -> dict[str, trimesh.Trimesh]:
+    return {
+        k: trimesh.Trimesh(v, f, process=False) for k, (v, f) in robot_info.collision_meshes.items()
+    }
+
+
+def link_center_world(robot_info, frame, link: str) -> np.ndarray:
+    """(3,) world centre of a link's collision geometry (mean of its vertices) [m]."""
+    v, _ = robot_info.collision_meshes[link]
+    pose = frame.link_poses_world[link]
+    return pose[:3, :3] @ np.asarray(v, float).mean(axis=0) + pose[:3, 3]
+
+
+def ray_onto_link(
+    robot_info, frame, link: str, *, distance: float = 2.0, rng=None, tries: int = 64
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """A ray whose first hit on the posed collision geometry is `link`.
+
+    Returns (origin_world, direction_world, hit_world) or None if no unobstructed ray was found.
+    Directions are tried from the horizontal ring first, then random ones.
+    """
+    meshes = _meshes(robot_info)
+    c = link_center_world(robot_info, frame, link)
+    rng = rng or np.random.default_rng(0)
+    dirs = [np.array([np.cos(a), np.sin(a), 0.15]) for a in np.linspace(0, 2 * np.pi, 12, False)]
+    dirs += [rng.normal(size=3) for _ in range(tries)]
+    for d in dirs:
+        d = d / np.linalg.norm(d)
+        origin = c + distance * d
+        hit_link, hit = pick(meshes, frame.link_poses_world, origin, -d)
+        if hit_link == link:
+            return origin, -d, hit
+    return None
+
+
+def project_to_pixel(camera, point_world) -> tuple[float, float] | None:
+    """Pixel (x right, y down) of a world point in a viser client's camera, or None if behind.
+
+    viser's camera pose is T_world_camera in the OpenCV convention (+Z forward, +Y down), with a
+    vertical field of view `fov` [rad] over `image_height` pixels.
+    """
+    import viser.transforms as vtf
+
+    R = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    p_cam = R.T @ (np.asarray(point_world, float) - np.asarray(camera.position))
+    if p_cam[2] <= 1e-6:
+        return None
+    h, w = camera.image_height, camera.image_width
+    f = 0.5 * h / np.tan(0.5 * camera.fov)
+    return (w / 2 + f * p_cam[0] / p_cam[2], h / 2 + f * p_cam[1] / p_cam[2])

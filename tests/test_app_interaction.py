@@ -1,0 +1,170 @@
+"""Pure UI decision logic of the app: no browser, no server, no simulation."""
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from app.chains import chain_indices, chain_residuals
+from app.interaction import (
+    LIMITS,
+    TAP_DURATION_S,
+    PushSettings,
+    clamp,
+    click_push,
+    drag_force,
+    duration_for,
+    pick_hit,
+)
+from app.metrics import score_push
+from app.picking import nearest_surface_point, pick, ray_triangles
+
+LINKS = frozenset({"arm_left_4_link", "base_link"})
+
+
+def test_click_pushes_into_the_surface_along_the_view_ray_with_the_panel_magnitude():
+    cmd = click_push(
+        "arm_left_4_link", (0.1, 0.3, 1.0), (0.0, -2.0, 0.0), PushSettings(magnitude_n=50.0), LINKS
+    )
+    assert cmd is not None
+    assert cmd.link == "arm_left_4_link"
+    assert cmd.point_world == (0.1, 0.3, 1.0)
+    np.testing.assert_allclose(cmd.force_world, (0.0, -50.0, 0.0))
+    assert cmd.duration_s == TAP_DURATION_S
+
+
+@pytest.mark.parametrize(
+    "link, point, ray",
+    [
+        (None, (0, 0, 0), (0, 0, -1)),  # floor or sky: nothing hit
+        ("floor", (0, 0, 0), (0, 0, -1)),  # not a robot link
+        ("base_link", None, (0, 0, -1)),  # no hit point
+        ("base_link", (0, 0, 1), (0, 0, 0)),  # degenerate ray
+        ("base_link", (0, 0, 1), (math.nan, 0, 1)),
+        ("base_link", (math.inf, 0, 1), (0, 0, 1)),
+    ],
+)
+def test_clicks_that_hit_nothing_pushable_do_nothing(link, point, ray):
+    assert click_push(link, point, ray, PushSettings(), LINKS) is None
+
+
+def test_zero_magnitude_click_does_nothing_and_huge_magnitude_is_clamped():
+    assert (
+        click_push("base_link", (0, 0, 1), (1, 0, 0), PushSettings(magnitude_n=0.0), LINKS) is None
+    )
+    cmd = click_push("base_link", (0, 0, 1), (1, 0, 0), PushSettings(magnitude_n=1e9), LINKS)
+    assert np.linalg.norm(cmd.force_world) == pytest.approx(LIMITS["magnitude_n"][1])
+
+
+def test_duration_modes_tap_hold_and_until_cleared():
+    assert duration_for(PushSettings(duration_mode="tap")) == TAP_DURATION_S
+    assert duration_for(PushSettings(duration_mode="hold", hold_s=3.0)) == 3.0
+    assert duration_for(PushSettings(duration_mode="until cleared")) is None
+    assert duration_for(PushSettings(duration_mode="bogus")) == TAP_DURATION_S
+    assert duration_for(PushSettings(duration_mode="hold", hold_s=-5)) == LIMITS["hold_s"][0]
+
+
+def test_drag_force_points_along_the_drag_and_grows_with_its_length_up_to_the_cap():
+    s = PushSettings(drag_gain_n_per_m=300.0, drag_max_n=300.0)
+    f1 = drag_force((0, 0, 1), (0.1, 0, 1), s)
+    f2 = drag_force((0, 0, 1), (0.2, 0, 1), s)
+    np.testing.assert_allclose(f1, (30.0, 0, 0), atol=1e-9)
+    np.testing.assert_allclose(f2, 2 * f1, atol=1e-9)
+    far = drag_force((0, 0, 1), (0, 5.0, 1), s)
+    assert np.linalg.norm(far) == pytest.approx(300.0)
+    assert far[1] > 0 and abs(far[0]) < 1e-12
+    np.testing.assert_array_equal(drag_force((0, 0, 1), (np.nan, 0, 1), s), np.zeros(3))
+
+
+@pytest.mark.parametrize(
+    "name, value, expected",
+    [
+        ("speed", 5.0, 1.0),
+        ("speed", 0.0, 0.05),
+        ("observer_gain", math.nan, 1.0),
+        ("observer_gain", math.inf, 5000.0),
+        ("observer_gain", "abc", 1.0),
+        ("magnitude_n", -3, 0.0),
+        ("noise_scale", 2.5, 2.5),
+    ],
+)
+def test_out_of_range_inputs_are_clamped(name, value, expected):
+    assert clamp(name, value) == expected
+
+
+def test_ray_hit_on_collision_geometry_wins_over_the_clicked_visual_mesh():
+    link, p = pick_hit("arm_left_3_link", "arm_left_4_link", (1, 2, 3), (9, 9, 9))
+    assert link == "arm_left_4_link" and tuple(p) == (1, 2, 3)
+    link, p = pick_hit("arm_left_3_link", None, None, (9, 9, 9))
+    assert link == "arm_left_3_link" and tuple(p) == (9, 9, 9)
+    assert pick_hit(None, None, None, None) == (None, None)
+
+
+def test_ray_picking_finds_the_nearest_posed_mesh_and_the_exact_surface_point():
+    box = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
+    near = np.eye(4)
+    near[:3, 3] = (1.0, 0.0, 0.0)
+    far = np.eye(4)
+    far[:3, 3] = (2.0, 0.0, 0.0)
+    link, p = pick({"a": box, "b": box}, {"a": far, "b": near}, (0, 0, 0), (1, 0, 0))
+    assert link == "b"
+    np.testing.assert_allclose(p, (0.9, 0.0, 0.0), atol=1e-9)
+    assert pick({"a": box}, {"a": near}, (0, 0, 0), (-1, 0, 0)) == (None, None)
+    s = ray_triangles(np.zeros(3), np.array([1.0, 0, 0]), np.asarray(box.triangles) + (1, 0, 0))
+    np.testing.assert_allclose(np.sort(s), [0.9, 0.9, 1.1, 1.1], atol=1e-9)  # 2 tris per face
+    graze = nearest_surface_point(box, near, (0, 0.3, 0), (1, 0, 0))
+    assert graze[1] == pytest.approx(0.1) and box.bounds[0][0] <= graze[0] - 1.0 <= 0.1
+
+
+def test_chains_partition_the_generalized_velocity_of_talos():
+    import pinocchio as pin
+
+    from app.backend import _StandInRobot
+
+    robot = _StandInRobot("talos")
+    chains = chain_indices(robot.model)
+    allidx = np.sort(np.concatenate(list(chains.values())))
+    np.testing.assert_array_equal(allidx, np.arange(robot.model.nv))
+    assert {"base", "leg_left", "leg_right", "arm_left", "arm_right"} <= set(chains)
+    tau = np.zeros(robot.model.nv)
+    tau[chains["arm_left"][0]] = 3.0
+    r = chain_residuals(tau, chains)
+    assert r["arm_left"] == 3.0 and r["leg_left"] == 0.0
+    assert isinstance(robot.model, pin.Model)
+
+
+class _Robot:
+    def link_joint_id(self, link):
+        return {"wrist_left_ft_link": 7, "arm_left_7_link": 7, "arm_left_4_link": 4}[link]
+
+
+class _C:
+    def __init__(self, link, p, f, isolated=True):
+        self.link, self.point_world, self.isolated = link, np.asarray(p, float), isolated
+        self.wrench_world = np.r_[f, 0, 0, 0]
+
+
+class _E:
+    def __init__(self, contacts):
+        self.contacts, self.detected = contacts, True
+
+
+def test_metrics_compare_by_rigid_body_and_report_errors_in_mm_and_percent():
+    est = _E([_C("arm_left_7_link", (0.01, 0, 1), (0, 0, -55.0))])
+    s = score_push(_Robot(), "wrist_left_ft_link", (0, 0, 1), (0, 0, -50.0), est, 0.004)
+    assert s.link_ok and s.isolated
+    assert s.position_error_mm == pytest.approx(10.0)
+    assert s.force_error_pct == pytest.approx(10.0)
+    assert s.detection_delay_ms == pytest.approx(4.0)
+    wrong = score_push(_Robot(), "arm_left_4_link", (0, 0, 1), (0, 0, -50.0), est, None)
+    assert not wrong.link_ok and wrong.position_error_mm is None and wrong.detected
+    unsure = score_push(
+        _Robot(),
+        "arm_left_7_link",
+        (0, 0, 1),
+        (0, 0, -50),
+        _E([_C("arm_left_7_link", (np.nan,) * 3, (0, 0, -50), False)]),
+        None,
+    )
+    assert unsure.link_ok and not unsure.isolated and unsure.position_error_mm is None
