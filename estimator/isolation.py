@@ -29,6 +29,17 @@ _NO_HIT = (math.inf, -1)
 
 
 @dataclass(kw_only=True)
+class _Fit:
+    w: np.ndarray
+    rank: int
+    vt: np.ndarray
+    s: np.ndarray
+    resid: np.ndarray
+    over: int
+    score: tuple
+
+
+@dataclass(kw_only=True)
 class _Candidate:
     joint: int
     kind: str  # "free" or "end_effector"
@@ -72,6 +83,14 @@ class Isolator:
             self.segment_pieces.setdefault(s, []).append(i)
         self.joint_segment = {j: seg[robot.joint_first_link(j)] for j in range(2, model.njoints)}
         self.root_joints = [j for j in range(2, model.njoints) if self.joint_segment[j] == "root"]
+        self.segment_joints = {
+            sn.name: [j for j in range(2, model.njoints) if self.joint_segment[j] == sn.name]
+            for sn in robot.sensors
+        }
+        self.segment_links = {
+            sn.name: {link for link, g in seg.items() if g == sn.name} for sn in robot.sensors
+        }
+        self.segment_links["root"] = {link for link, g in seg.items() if g == "root"}
         self.root_rows = np.r_[np.arange(6), [self.vidx[j] for j in self.root_joints]].astype(int)
         self.all_rows = np.arange(model.nv)
         # known end-effector contacts
@@ -182,6 +201,8 @@ class Isolator:
         allowed_links: set[str] | None,
         segment_of: str,
         skip_segments: set[str] = frozenset(),
+        root_joint: int = 1,
+        method: str = "jt",
     ) -> tuple[list[ContactEstimate], int, bool, str]:
         """Isolate contacts from generalized forces (rows of tau that only those contacts make).
 
@@ -197,28 +218,51 @@ class Isolator:
         for c in self.known:
             if self.robot.link_segment[c.link] in skip_segments:
                 continue
-            if any(j in active for j in self.subtree[c.joint]) or (c.joint == 1 and base_on):
+            if any(j in active for j in self.subtree[c.joint]) or (
+                c.joint == root_joint and base_on
+            ):
                 cands.append(c)
         self._add_leaves(cands, active, allowed_links)
         if not cands and base_on:
-            cands.append(_Candidate(joint=1, kind="free", link=self.robot.joint_first_link(1)))
-        w = np.zeros(0)
-        rank = 0
-        jac_rows = np.zeros((0, len(rows)))
-        for _ in range(cfg.max_contacts):
-            jac_rows = np.vstack([self.jacobian_world(c.joint)[:, rows] for c in cands])
-            w, rank, vt, s = _lstsq_rank(jac_rows.T, tau[rows])
-            resid = tau[rows] - jac_rows.T @ w
-            full = np.zeros_like(tau)
-            full[rows] = resid
-            new_active = self.active_joints(full, joints)
-            before = len(cands)
-            self._add_leaves(cands, new_active, allowed_links)
-            if len(cands) == before and self.base_active(full) and all(c.joint != 1 for c in cands):
-                cands.append(_Candidate(joint=1, kind="free", link=self.robot.joint_first_link(1)))
-            if len(cands) == before or len(cands) > cfg.max_contacts:
-                del cands[before:]
+            cands.append(
+                _Candidate(
+                    joint=root_joint, kind="free", link=self.robot.joint_first_link(root_joint)
+                )
+            )
+        tau_rows = tau[rows]
+        thr_rows = self.row_threshold[rows]
+        jac: dict[int, np.ndarray] = {}
+        fit = self._fit(cands, rows, tau_rows, thr_rows, jac)
+        hidden: set[int] = set()
+        for _ in range(cfg.max_contacts - len(cands)):
+            if fit.over == 0:
                 break
+            # one more contact: on a leaf of what is left, or on a body the others hide
+            resid_full = np.zeros_like(tau)
+            resid_full[rows] = fit.resid
+            have = {c.joint for c in cands}
+            options = set(self.leaves(self.active_joints(resid_full, joints)))
+            for j in list(have) + list(options):
+                options.update(self._ancestors(j))
+            options = sorted(b for b in options - have if self._body_allowed(b, allowed_links))
+            best = None
+            explaining = 0  # hypotheses that explain the data with a pushing force
+            for b in options:
+                trial = cands + [
+                    _Candidate(joint=b, kind="free", link=self.robot.joint_first_link(b))
+                ]
+                f = self._fit(trial, rows, tau_rows, thr_rows, jac)
+                if f.over == 0 and (f.score[1] or f.score[2] <= cfg.max_pure_moment_lever):
+                    explaining += 1
+                if best is None or f.score < best[0].score:
+                    best = (f, trial)
+            if best is None or best[0].over >= fit.over:
+                break
+            fit, cands = best
+            if explaining > 1:
+                # another body explains the generalized forces as well: not unique
+                hidden.add(cands[-1].joint)
+        w, rank, vt, s = fit.w, fit.rank, fit.vt, fit.s
         nc = len(cands)
         rank_deficit = 6 * nc - rank
         determined = _determined_blocks(vt, s, rank, nc)
@@ -234,7 +278,7 @@ class Isolator:
                         link=c.link,
                         point_world=p,
                         wrench_world=_about(wk, p),
-                        method="jt",
+                        method=method,
                         kind="end_effector",
                         isolated=bool(determined[k]),
                         segment=segment_of,
@@ -243,9 +287,27 @@ class Isolator:
                 )
                 continue
             if not determined[k]:
-                contacts.append(self._unisolated(c, wk, "jt", segment_of))
+                contacts.append(self._unisolated(c, wk, method, segment_of))
                 continue
-            pieces = self.pieces_in_subtree(c.joint, allowed_links)
+            if c.joint in hidden:
+                ambiguous = True
+                messages.append(
+                    f"contact near body {c.link} is hidden behind other contacts: several "
+                    "bodies explain the joint torques equally well"
+                )
+                contacts.append(self._unisolated(c, wk, method, segment_of))
+                continue
+            fk, mk = wk[:3], wk[3:]
+            fn2 = float(fk @ fk)
+            if fn2 <= 1e-18 or abs(float(fk @ mk)) / fn2 > cfg.max_pure_moment_lever:
+                ambiguous = True
+                messages.append(
+                    f"wrench on body {self.robot.joint_first_link(c.joint)} is not a single "
+                    "pushing force (moment along its line of action)"
+                )
+                contacts.append(self._unisolated(c, wk, method, segment_of))
+                continue
+            pieces = self.pieces_following(c.joint, active, {x.joint for x in cands}, allowed_links)
             point, piece, x0, d, pure = self.isolate_line(wk, pieces)
             if point is None:
                 ambiguous = True
@@ -253,7 +315,7 @@ class Isolator:
                     f"line of action from body {self.robot.joint_first_link(c.joint)} "
                     "meets no collision surface"
                 )
-                est = self._unisolated(c, wk, "jt", segment_of)
+                est = self._unisolated(c, wk, method, segment_of)
                 est.line_point_world, est.line_direction_world = x0, d
                 contacts.append(est)
                 continue
@@ -262,7 +324,7 @@ class Isolator:
                     link=self.pieces[piece].link,
                     point_world=point,
                     wrench_world=_about(wk, point),
-                    method="jt",
+                    method=method,
                     kind="collision",
                     isolated=True,
                     segment=segment_of,
@@ -277,6 +339,70 @@ class Isolator:
         if not ambiguous:
             self._identify(contacts, tau, rows)
         return contacts, rank_deficit, ambiguous, "; ".join(messages)
+
+    def _fit(self, cands, rows, tau_rows, thr_rows, jac) -> _Fit:
+        blocks = []
+        for c in cands:
+            if c.joint not in jac:
+                jac[c.joint] = self.jacobian_world(c.joint)
+            blocks.append(jac[c.joint][:, rows])
+        a = np.vstack(blocks).T
+        w, rank, vt, s = _lstsq_rank(a, tau_rows)
+        resid = tau_rows - a @ w
+        over = int(np.sum(np.abs(resid) > thr_rows))
+        pure = 0.0
+        for k, c in enumerate(cands):
+            if c.kind != "free":
+                continue
+            f, m = w[6 * k : 6 * k + 3], w[6 * k + 3 : 6 * k + 6]
+            fn2 = float(f @ f)
+            pure += abs(float(f @ m)) / fn2 if fn2 > 1e-12 else 1.0
+        deficit = 6 * len(cands) - rank
+        score = (over, deficit > 0, pure, float(np.linalg.norm(resid)))
+        return _Fit(w=w, rank=rank, vt=vt, s=s, resid=resid, over=over, score=score)
+
+    def rank_deficit(self, q: np.ndarray, joints, rows: np.ndarray | None = None) -> int:
+        """RD = 6 Nc - rank(J) of wrenches on the given bodies (stacked world Jacobians)."""
+        self.update_kinematics(q)
+        rows = self.all_rows if rows is None else rows
+        joints = list(joints)
+        if not joints:
+            return 0
+        a = np.vstack([self.jacobian_world(j)[:, rows] for j in joints]).T
+        _, rank, _, _ = _lstsq_rank(a, np.zeros(a.shape[0]))
+        return 6 * len(joints) - rank
+
+    def _ancestors(self, joint: int) -> list[int]:
+        out = []
+        j = self.parents[joint]
+        while j > 0:
+            out.append(int(j))
+            j = self.parents[j]
+        return out
+
+    def _body_allowed(self, joint: int, allowed_links) -> bool:
+        if allowed_links is None:
+            return joint in self.body_pieces
+        return any(self.pieces[i].link in allowed_links for i in self.body_pieces.get(joint, ()))
+
+    def pieces_following(self, joint: int, active: set[int], taken: set[int], allowed_links):
+        """Pieces of the body and of the bodies after it whose joints stayed below threshold.
+
+        This is the paper's correction along the following links: a line of action that misses
+        the body of the last joint over threshold may come from a body further out whose own
+        joint torque happened to be small.
+        """
+        out = []
+        stack = [joint]
+        while stack:
+            j = stack.pop()
+            for i in self.body_pieces.get(j, ()):
+                if allowed_links is None or self.pieces[i].link in allowed_links:
+                    out.append(i)
+            for c in self.subtree[j][1:]:
+                if self.parents[c] == j and c not in active and c not in taken:
+                    stack.append(c)
+        return out
 
     def _add_leaves(self, cands, active, allowed_links) -> None:
         covered = set()
@@ -336,6 +462,43 @@ class Isolator:
             k += n
 
     # ------------------------------------------------------------------ F/T path
+    def segment_path(
+        self,
+        sensor_name: str,
+        wrench_segment_origin: np.ndarray,
+        tau_ext: np.ndarray,
+        child_wrenches_origin: list[tuple[int, np.ndarray]],
+    ) -> tuple[list[ContactEstimate], int, bool, str]:
+        """Contacts of one sensor segment from its wrench and the joint torques inside it.
+
+        The segment is treated like a floating base: its external wrench (from load
+        compensation) plays the part of the base rows, the joints inside the segment the part of
+        the joint rows after the wrenches of the subtrees further out (measured by their own
+        sensors) are removed. With no internal joint over threshold this is the paper's F/T
+        isolation of a single contact; otherwise several contacts per segment are separated.
+        """
+        sensor = self.robot.sensor(sensor_name)
+        joints = self.segment_joints[sensor_name]
+        rows = np.r_[np.arange(6), [self.vidx[j] for j in joints]].astype(int)
+        tau_seg = np.zeros_like(tau_ext)
+        tau_seg[:6] = self.jacobian_world(1)[:, :6].T @ wrench_segment_origin
+        internal = tau_ext.copy()
+        for joint, w in child_wrenches_origin:
+            internal -= self.jacobian_world(joint).T @ w
+        for j in joints:
+            tau_seg[self.vidx[j]] = internal[self.vidx[j]]
+        allowed = self.segment_links[sensor_name]
+        return self.joint_torque_path(
+            tau_seg,
+            rows,
+            joints,
+            allowed,
+            sensor_name,
+            skip_segments=set(self.segment_links) - {sensor_name},
+            root_joint=sensor.joint_id,
+            method="ft",
+        )
+
     def ft_segment_contact(
         self, sensor_name: str, wrench_sensor_world: np.ndarray, sensor_origin: np.ndarray
     ) -> ContactEstimate:

@@ -67,6 +67,7 @@ class _Analyser:
         contacts = []
         tau_res = tau_ext
         sensed: set[str] = set()
+        seg_rd, seg_amb, seg_msgs = 0, False, []
         use_ft = self.use_ft and (ft is not None or cfg.method == "ft")
         if use_ft:
             if ft is None:
@@ -95,9 +96,21 @@ class _Analyser:
                     or np.linalg.norm(m_s) > cfg.sensor_moment_threshold
                 )
                 est.segment_active[s.name] = on
-                if on:
-                    sensed.add(s.name)
+                if not on:
+                    continue
+                sensed.add(s.name)
+                if cfg.method == "ft" or s.name in iso.known_segments:
                     contacts.append(iso.ft_segment_contact(s.name, np.r_[f, m_s], origins[i]))
+                    continue
+                children = [
+                    (robot.sensor(c).joint_id, w_d[robot.sensor(c).index]) for c in s.children
+                ]
+                found, rd_s, amb_s, msg_s = iso.segment_path(s.name, w_seg[i], tau_ext, children)
+                contacts.extend(found)
+                seg_rd += rd_s
+                seg_amb = seg_amb or amb_s
+                if msg_s:
+                    seg_msgs.append(msg_s)
         est.tau_residual = tau_res
         if cfg.method == "jt" or not use_ft:
             jt, rd, amb, msg = iso.joint_torque_path(
@@ -119,9 +132,9 @@ class _Analyser:
                 msg = "contact on a part no F/T sensor sees (use method 'auto' or 'jt')"
         contacts.extend(jt)
         est.contacts = contacts
-        est.rank_deficit = rd
-        est.ambiguous = amb or any(not c.isolated for c in contacts)
-        est.message = msg
+        est.rank_deficit = rd + seg_rd
+        est.ambiguous = amb or seg_amb or any(not c.isolated for c in contacts)
+        est.message = "; ".join(m for m in [msg, *seg_msgs] if m)
         est.detected = bool(contacts)
         est.detected_links = [c.link for c in contacts]
         rows = tau_res[6:]
@@ -272,3 +285,28 @@ class StaticIsolator:
         ):
             raise EstimatorError("q, tau_ext and ft must be finite")
         return self._analyser.analyse(0.0, q, self._zero, self._zero, tau_ext, ft)
+
+    def true_rank_deficit(self, q: np.ndarray, links) -> int:
+        """RD of the joint-torque problem posed by contacts on the given URDF links.
+
+        For method "jt" every contact counts; otherwise only contacts on parts no F/T sensor
+        sees (the others are measured directly) on the base and unsensed joints' rows.
+        """
+        robot, iso = self.robot, self._analyser.iso
+        links = list(links)
+        if self.config.method == "jt" or not robot.sensors:
+            bodies = sorted({robot.link_joint_id(x) for x in links})
+            return iso.rank_deficit(q, bodies)
+        by_segment: dict[str, set[int]] = {}
+        for x in links:
+            by_segment.setdefault(robot.link_segment[x], set()).add(robot.link_joint_id(x))
+        total = 0
+        for seg, bodies in by_segment.items():
+            if seg == "root":
+                total += iso.rank_deficit(q, sorted(bodies), iso.root_rows)
+            elif self.config.method == "auto" and seg not in iso.known_segments:
+                rows = np.r_[np.arange(6), [iso.vidx[j] for j in iso.segment_joints[seg]]]
+                total += iso.rank_deficit(q, sorted(bodies), rows.astype(int))
+            elif len(bodies) > 1:
+                total += 6 * (len(bodies) - 1)  # one wrench per segment on the pure F/T path
+        return total

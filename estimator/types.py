@@ -55,6 +55,9 @@ class EstimatorConfig:
         acceleration: "observer" (the paper: qdd_hat = M^-1 (tau - n + r) from the observer) or
             "finite_difference" (the exact acceleration of the previous sample, one sample late).
         max_contacts: cap on the number of contacts the joint-torque path hypothesises.
+        max_pure_moment_lever: a pushing force has no moment about its own line of action; an
+            estimated wrench whose moment along the force, divided by the force's magnitude,
+            exceeds this length [m] is not a single pushing force and is reported unisolated.
         gravity: gravity vector in the world frame [m/s^2].
     """
 
@@ -69,6 +72,7 @@ class EstimatorConfig:
     known_contacts: tuple[str, ...] = ()
     acceleration: str = "observer"
     max_contacts: int = 8
+    max_pure_moment_lever: float = 0.02
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
 
 
