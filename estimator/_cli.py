@@ -1,0 +1,173 @@
+"""Helpers shared by the command-line modules (``ideal``, ``isolate``, ``replay``).
+
+Not part of the public API: input validation that names files and keys, F/T column mapping,
+strict JSON output and the exit-code convention (0 ok, 2 bad input, no traceback).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .errors import EstimatorError, unknown_name
+from .model import LAYOUTS, ROBOTS, FTSensorSpec, RobotModel, load_robot
+
+EXIT_BAD_INPUT = 2
+
+
+def load_robot_checked(name: str, layout: str) -> RobotModel:
+    """``load_robot`` with the valid choices spelled out on a bad name or layout."""
+    if layout not in LAYOUTS:
+        raise unknown_name("sensor layout (--layout)", layout, LAYOUTS)
+    if str(name).lower() not in ROBOTS and not str(name).lower().endswith(".urdf"):
+        raise EstimatorError(
+            f"unknown robot {name!r} (--robot); valid choices: {sorted(ROBOTS)} or a path to a "
+            ".urdf file"
+        )
+    return load_robot(name, sensors=layout)
+
+
+def robot_for_sensor_names(robot: RobotModel, names: Sequence[str], where: str) -> RobotModel:
+    """The robot whose ``sensors`` are exactly ``names`` in that order.
+
+    ``names`` must be sensors of ``robot`` (any order, a subset is allowed: the estimator then
+    uses only those sensors). Returns ``robot`` itself when the order already matches.
+
+    Raises:
+        EstimatorError: unknown or duplicate names, listing the valid ones.
+    """
+    names = [str(n) for n in names]
+    valid = [s.name for s in robot.sensors]
+    if len(set(names)) != len(names):
+        raise EstimatorError(f"{where}: duplicate sensor names in {names}")
+    for n in names:
+        if n not in valid:
+            raise unknown_name(f"F/T sensor in {where}", n, valid)
+    if names == valid:
+        return robot
+    specs = []
+    for n in names:
+        s = robot.sensor(n)
+        specs.append(FTSensorSpec(name=s.name, link=s.link, placement_link=s.placement_link))
+    path = robot.urdf_path if robot.name not in ROBOTS else robot.name
+    return load_robot(path, sensors=specs)
+
+
+def require_array(
+    arrays: dict, key: str, where: str, shape: tuple, *, finite: bool = True
+) -> np.ndarray:
+    """``arrays[key]`` as float with the expected shape (str or None entries: free sizes)."""
+    if key not in arrays:
+        raise EstimatorError(
+            f"{where}: missing array {key!r} (expected shape {_shape_text(shape)}); "
+            f"found keys {sorted(arrays)}"
+        )
+    try:
+        a = np.asarray(arrays[key], dtype=float)
+    except (TypeError, ValueError):
+        raise EstimatorError(
+            f"{where}: array {key!r} must be numeric, got dtype {np.asarray(arrays[key]).dtype}"
+        ) from None
+    if a.ndim != len(shape) or any(
+        isinstance(e, int) and e != s for e, s in zip(shape, a.shape, strict=True)
+    ):
+        raise EstimatorError(
+            f"{where}: array {key!r} has shape {a.shape}, expected {_shape_text(shape)}"
+        )
+    if finite and not np.all(np.isfinite(a)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+        raise EstimatorError(f"{where}: array {key!r} contains NaN or inf (first at index {bad})")
+    return a
+
+
+def string_list(arrays: dict, key: str, where: str) -> list[str]:
+    """A 1-D array of strings (or a single string) as a list."""
+    a = np.asarray(arrays[key])
+    if a.dtype.kind not in "US":
+        raise EstimatorError(
+            f"{where}: {key!r} must be an array of strings (numpy dtype 'U'), got dtype {a.dtype}"
+        )
+    return [str(x) for x in np.atleast_1d(a).ravel()]
+
+
+def string_scalar(arrays: dict, key: str, where: str) -> str:
+    """A 0-d string array as str."""
+    a = np.asarray(arrays[key])
+    if a.dtype.kind not in "US" or a.size != 1:
+        raise EstimatorError(
+            f"{where}: {key!r} must be a single string, got dtype {a.dtype} shape {a.shape}"
+        )
+    return str(a.reshape(()))
+
+
+def read_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """All arrays of an .npz file (no pickles)."""
+    p = Path(path)
+    if not p.is_file():
+        raise EstimatorError(f"{p}: no such file")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except ValueError as exc:
+        raise EstimatorError(
+            f"{p}: cannot read the arrays ({exc}); store strings as numpy 'U' arrays, not objects"
+        ) from None
+    except Exception as exc:  # zipfile / OSError on a corrupt file
+        raise EstimatorError(f"{p}: not a readable .npz file ({exc})") from None
+
+
+def check_unit_quaternions(q: np.ndarray, where: str) -> None:
+    """Rows of q must hold a unit base quaternion (x y z w) in q[:, 3:7]."""
+    norms = np.linalg.norm(q[:, 3:7], axis=1)
+    bad = np.flatnonzero(np.abs(norms - 1.0) > 1e-6)
+    if bad.size:
+        raise EstimatorError(
+            f"{where}: row {int(bad[0])} of 'q' has base quaternion q[3:7] of norm "
+            f"{norms[bad[0]]:.6g}; it must be a unit quaternion x y z w"
+        )
+
+
+def jsonable(x):
+    """Recursively turn numpy values into JSON types; NaN / inf become None (strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, np.bool_ | bool):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating | float):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    return x
+
+
+def write_json(path: str | Path, obj) -> None:
+    """Write strict JSON (no NaN), creating the parent folder."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with open(p, "w") as fh:
+        json.dump(jsonable(obj), fh, indent=1, allow_nan=False)
+        fh.write("\n")
+
+
+def run_cli(main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
+    """Run ``main``; an ``EstimatorError`` prints ``error: ...`` and returns exit code 2."""
+    try:
+        return main(argv)
+    except EstimatorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+def _shape_text(shape: tuple) -> str:
+    inner = ", ".join("*" if s is None else str(s) for s in shape)
+    return f"({inner},)" if len(shape) == 1 else f"({inner})"
