@@ -60,7 +60,15 @@ class _Analyser:
         self.root_links = {link for link, seg in robot.link_segment.items() if seg == "root"}
         self.nj = robot.nj
 
-    def analyse(self, t, q, v, qdd, tau_ext, ft) -> Estimate:
+    def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None) -> Estimate:
+        """One sample. ``lag`` filters the F/T wrenches like the observer filters tau_ext.
+
+        The observer output is the external generalized force passed through a first-order
+        filter; the F/T wrenches are instantaneous. Before F/T wrenches are subtracted from (or
+        compared with) observer torques they go through the same filter (``lag``), so both sides
+        carry the same lag. Sensor detection and single-contact F/T isolation use the
+        instantaneous wrenches.
+        """
         robot, cfg, iso = self.robot, self.config, self.iso
         iso.update_kinematics(q)
         est = Estimate(t=t, tau_ext=tau_ext, qdd_hat=qdd)
@@ -84,9 +92,11 @@ class _Analyser:
                 w_d[i] = mj.act(pin.Force(f_d_joint[i])).vector
                 origins[i] = mj.act(s.placement_joint.translation)
             w_seg = self.comp.segment_matrix @ w_d
+            w_d_lag = w_d if lag is None else lag(w_d)
+            w_seg_lag = self.comp.segment_matrix @ w_d_lag
             tau_res = tau_ext.copy()
             for i in self.top:
-                tau_res -= iso.jacobian_world(self.sensor_joints[i]).T @ w_d[i]
+                tau_res -= iso.jacobian_world(self.sensor_joints[i]).T @ w_d_lag[i]
             for i, s in enumerate(robot.sensors):
                 f = w_seg[i, :3]
                 m_s = w_seg[i, 3:] - np.cross(origins[i], f)
@@ -103,9 +113,14 @@ class _Analyser:
                     contacts.append(iso.ft_segment_contact(s.name, np.r_[f, m_s], origins[i]))
                     continue
                 children = [
-                    (robot.sensor(c).joint_id, w_d[robot.sensor(c).index]) for c in s.children
+                    (robot.sensor(c).joint_id, w_d_lag[robot.sensor(c).index]) for c in s.children
                 ]
-                found, rd_s, amb_s, msg_s = iso.segment_path(s.name, w_seg[i], tau_ext, children)
+                found, rd_s, amb_s, msg_s = iso.segment_path(
+                    s.name, w_seg_lag[i], tau_ext, children
+                )
+                if len(found) <= 1 and not amb_s:
+                    # one contact: take it from the instantaneous wrench (no observer lag)
+                    found = [iso.ft_segment_contact(s.name, np.r_[f, m_s], origins[i])]
                 contacts.extend(found)
                 seg_rd += rd_s
                 seg_amb = seg_amb or amb_s
@@ -194,11 +209,29 @@ class Estimator:
         self.observer.model = self._model
         self.observer.data = self._model.createData()
         self._prev: Measurement | None = None
+        self._lag_state = None
+        self._lag_prev = None
 
     def reset(self) -> None:
         """Restart the observer (e.g. after the robot was repositioned)."""
         self.observer.reset()
         self._prev = None
+        self._lag_state = None
+        self._lag_prev = None
+
+    def _lag(self, w: np.ndarray) -> np.ndarray:
+        """The observer's discrete filter applied to the (S, 6) F/T subtree wrenches."""
+        k_dt = self.config.observer_gain * self.config.dt
+        if self._lag_state is None:
+            self._lag_state = np.zeros_like(w)
+            self._lag_prev = np.zeros_like(w)
+        if self.config.acceleration == "observer":
+            # r_k filters tau_ext up to sample k-1: use the previous sample's wrenches
+            self._lag_state = self._lag_state + k_dt * (self._lag_prev - self._lag_state)
+            self._lag_prev = w.copy()
+        else:
+            self._lag_state = self._lag_state + k_dt * (w - self._lag_state)
+        return self._lag_state
 
     def step(self, m: Measurement) -> Estimate:
         """Process one sample.
@@ -232,7 +265,7 @@ class Estimator:
         r = self.observer.update(t, q, v, tau_full).copy()
         if self.config.acceleration == "observer":
             qdd = pin.aba(self._model, self._aba_data, q, v, tau_full + r)
-            est = self._analyser.analyse(t, q, v, qdd, r, ft)
+            est = self._analyser.analyse(t, q, v, qdd, r, ft, lag=self._lag)
         else:
             prev = self._prev
             self._prev = Measurement(
@@ -241,9 +274,7 @@ class Estimator:
             if prev is None:
                 return Estimate(t=t, valid=False, message="first sample: no acceleration yet")
             qdd = self.observer.last_acceleration
-            est = self._analyser.analyse(
-                prev.t, prev.q, prev.v, qdd, r, None if prev.ft is None else prev.ft
-            )
+            est = self._analyser.analyse(prev.t, prev.q, prev.v, qdd, r, prev.ft, lag=self._lag)
         return est
 
 

@@ -1,0 +1,188 @@
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from estimator import (
+    Estimator,
+    EstimatorConfig,
+    LoadCompensator,
+    Measurement,
+    StaticIsolator,
+)
+from estimator.sampling import (
+    SurfaceSampler,
+    generalized_force,
+    random_configuration,
+    static_readings,
+)
+from estimator.synth import simulate
+
+EXACT = dict(
+    joint_threshold=1e-3,
+    base_force_threshold=1e-3,
+    base_moment_threshold=1e-3,
+    sensor_force_threshold=1e-3,
+    sensor_moment_threshold=1e-3,
+    max_pure_moment_lever=1e-6,
+)
+
+
+def _cases(robot, n, seed, links=None):
+    rng = np.random.default_rng(seed)
+    sampler = SurfaceSampler(robot)
+    comp = LoadCompensator(robot) if robot.sensors else None
+    data = robot.model.createData()
+    for _ in range(n):
+        q = random_configuration(robot, rng)
+        sampler.set_configuration(q)
+        c = sampler.sample(rng, links=links)
+        tau = generalized_force(robot, data, q, [c])
+        ft = static_readings(robot, comp, data, q, [c]) if comp else None
+        yield q, c, tau, ft
+
+
+@pytest.mark.parametrize("method", ["jt", "auto"])
+def test_single_random_contacts_are_isolated_exactly(talos_paper, method):
+    iso = StaticIsolator(talos_paper, EstimatorConfig(method=method, **EXACT))
+    for q, c, tau, ft in _cases(talos_paper, 40, seed=3):
+        est = iso(q, tau, ft)
+        assert len(est.contacts) == 1 and est.contacts[0].isolated, est.message
+        got = est.contacts[0]
+        assert np.linalg.norm(got.point_world - c.point_world) <= 1e-6
+        assert np.linalg.norm(got.wrench_world[:3] - c.force_world) <= 1e-6 * np.linalg.norm(
+            c.force_world
+        )
+        assert talos_paper.link_joint_id(got.link) == c.joint_id
+        assert est.rank_deficit == 0 and not est.ambiguous
+
+
+def test_single_contact_on_pelvis_is_isolated_from_base_forces(talos_none):
+    iso = StaticIsolator(talos_none, EstimatorConfig(method="jt", **EXACT))
+    for q, c, tau, _ in _cases(talos_none, 10, seed=4, links={"base_link"}):
+        assert np.abs(tau[6:]).max() < 1e-12  # only the base coordinates see it
+        est = iso(q, tau)
+        assert [x.link for x in est.contacts] == ["base_link"]
+        assert np.linalg.norm(est.contacts[0].point_world - c.point_world) <= 1e-6
+
+
+def test_g1_single_contacts_are_isolated(g1_paper):
+    iso = StaticIsolator(g1_paper, EstimatorConfig(method="auto", **EXACT))
+    for q, c, tau, ft in _cases(g1_paper, 20, seed=5):
+        est = iso(q, tau, ft)
+        assert len(est.contacts) == 1 and est.contacts[0].isolated
+        assert np.linalg.norm(est.contacts[0].point_world - c.point_world) <= 1e-6
+
+
+def test_two_contacts_on_one_chain_with_rank_deficit_are_flagged_not_reported(talos_none):
+    robot = talos_none
+    iso = StaticIsolator(robot, EstimatorConfig(method="jt", **EXACT))
+    rng = np.random.default_rng(7)
+    sampler = SurfaceSampler(robot)
+    data = robot.model.createData()
+    q = random_configuration(robot, rng)
+    sampler.set_configuration(q)
+    a = sampler.sample(rng, links={"arm_left_6_link"})
+    b = sampler.sample(rng, links={"arm_left_7_link"})
+    assert iso.true_rank_deficit(q, [a.link, b.link]) > 0
+    est = iso(q, generalized_force(robot, data, q, [a, b]))
+    assert est.ambiguous and est.message
+    assert not all(c.isolated for c in est.contacts)
+
+
+def test_no_contact_and_subthreshold_force_detect_nothing(talos_paper):
+    iso = StaticIsolator(talos_paper, EstimatorConfig(method="auto"))
+    q = talos_paper.nominal_configuration()
+    zero_ft = static_readings(
+        talos_paper, LoadCompensator(talos_paper), talos_paper.model.createData(), q, []
+    )
+    est = iso(q, np.zeros(talos_paper.nv), zero_ft)
+    assert not est.detected and est.contacts == []
+    (q, c, tau, ft) = next(_cases(talos_paper, 1, seed=9))
+    est = iso(q, tau * 1e-6, None)
+    assert not est.detected
+
+
+def _pushed_floating_trajectory(robot, steps, link="arm_left_4_link", seed=11):
+    rng = np.random.default_rng(seed)
+    q0 = robot.nominal_configuration()
+    sampler = SurfaceSampler(robot)
+    sampler.set_configuration(q0)
+    c = sampler.sample(rng, links={link})
+    jid = c.joint_id
+    point_joint = pin.SE3.Identity()
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, q0)
+    p_local = data.oMi[jid].actInv(c.point_world)
+    f_world = 20.0 * c.force_world / np.linalg.norm(c.force_world)
+    onset = 20
+
+    def wrenches(k, q, v):
+        if k < onset:
+            return {}
+        pin.forwardKinematics(robot.model, data, q)
+        m = data.oMi[jid]
+        f_local = m.rotation.T @ f_world
+        return {jid: np.r_[f_local, np.cross(p_local, f_local)]}
+
+    del point_joint
+    traj = simulate(
+        robot,
+        q0=q0,
+        v0=np.zeros(robot.nv),
+        steps=steps,
+        dt=1e-3,
+        torque=lambda k, q, v: np.zeros(robot.nj),
+        wrenches=wrenches,
+        gravity=(0, 0, 0),
+    )
+    return traj, jid, p_local, f_world, onset
+
+
+def test_streaming_ft_path_with_exact_acceleration_isolates_the_push_exactly(talos_paper):
+    robot = talos_paper
+    traj, jid, p_local, f_world, onset = _pushed_floating_trajectory(robot, 60)
+    comp = LoadCompensator(robot, gravity=(0, 0, 0))
+    data = robot.model.createData()
+    cfg = EstimatorConfig(method="auto", acceleration="finite_difference", gravity=(0, 0, 0))
+    est = Estimator(robot, cfg)
+    errors = []
+    for k in range(len(traj.t)):
+        q, v, a = traj.q[k], traj.v[k], traj.a[k]
+        pin.forwardKinematics(robot.model, data, q)
+        ext = np.zeros((len(robot.sensors), 6))
+        if k >= onset:
+            m = data.oMi[jid]
+            f_local = m.rotation.T @ f_world
+            w = pin.Force(np.r_[f_local, np.cross(p_local, f_local)])
+            for s in robot.sensors:
+                if jid in s.joints:
+                    ext[s.index] = data.oMi[s.joint_id].actInv(m.act(w)).vector
+        ft = comp.readings_from_external(q, v, a, ext)
+        e = est.step(Measurement(t=traj.t[k], q=q, v=v, tau=traj.tau[k], ft=ft))
+        if k >= onset + 2:
+            assert e.valid and len(e.contacts) == 1, (k, e.message)
+            pin.forwardKinematics(robot.model, data, traj.q[k - 1])
+            truth = data.oMi[jid].act(p_local)
+            errors.append(np.linalg.norm(e.contacts[0].point_world - truth))
+    assert max(errors) <= 1e-6
+
+
+def test_streaming_joint_torque_path_converges_to_the_push(talos_none):
+    robot = talos_none
+    traj, jid, p_local, f_world, onset = _pushed_floating_trajectory(robot, 50)
+    est = Estimator(robot, EstimatorConfig(method="jt", gravity=(0, 0, 0)))
+    data = robot.model.createData()
+    first_detection = None
+    for k in range(len(traj.t)):
+        e = est.step(Measurement(t=traj.t[k], q=traj.q[k], v=traj.v[k], tau=traj.tau[k]))
+        assert e.valid
+        if k < onset:
+            assert not e.detected
+        elif e.detected and first_detection is None:
+            first_detection = k
+    assert first_detection is not None and first_detection - onset <= 2
+    pin.forwardKinematics(robot.model, data, traj.q[-1])
+    truth = data.oMi[jid].act(p_local)
+    assert len(e.contacts) == 1
+    assert np.linalg.norm(e.contacts[0].point_world - truth) < 5e-3
+    assert np.linalg.norm(e.contacts[0].wrench_world[:3] - f_world) < 0.02 * np.linalg.norm(f_world)
