@@ -133,6 +133,7 @@ class StandingController:
         posture: np.ndarray,
         kp_scale: float = 1.0,
         balance: bool = True,
+        torque_limits: bool = False,
     ) -> None:
         self.built = built
         self.mode = mode
@@ -157,6 +158,7 @@ class StandingController:
         self._jacr = np.zeros((3, m.nv))
         self._jc = np.zeros((6 * len(self.sites), nv_r))
         self.nv_r = nv_r
+        self.torque_limits = torque_limits
         self.balance = self.contact_ff and balance
         self.delta = np.zeros(2)  # pelvis offset over the feet [m], world x y
         self.delta_rate = np.zeros(2)
@@ -268,6 +270,8 @@ class StandingController:
             tau += bias[b.dadr] - jc[:, b.dadr].T @ lam
         else:
             tau += bias[b.dadr]
+        if self.torque_limits:
+            np.clip(tau, -b.effort, b.effort, out=tau)
         return tau
 
 

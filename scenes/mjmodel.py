@@ -78,6 +78,8 @@ class BuiltModel:
         env_kind: geom id -> "floor" | "table" | "impactor".
         impactor_qadr / impactor_dadr / impactor_body: per impactor.
         base_body: body id of the robot base.
+        effort: (nj,) URDF effort limit per joint [N m] (inf when none); MuJoCo's own clamp is
+            off, the controller clamps and the measured torque is the clamped one.
     """
 
     model: mujoco.MjModel
@@ -95,6 +97,7 @@ class BuiltModel:
     impactor_dadr: list[int] = field(default_factory=list)
     impactor_body: list[int] = field(default_factory=list)
     base_body: int = 1
+    effort: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def _urdf_text(urdf_path: str) -> str:
@@ -120,7 +123,7 @@ def _quat_wxyz(rotation: np.ndarray) -> np.ndarray:
 
 
 def _foot_bottom(robot, link: str) -> tuple[np.ndarray, np.ndarray, float]:
-    """(xy min, xy max, z min) of the link's collision pieces near their lowest point, link frame."""
+    """(xy min, xy max, z min) of the link pieces near their lowest point, link frame."""
     pts = []
     for p in robot.collision.pieces_of_link(link):
         R, t = p.placement_link.rotation, p.placement_link.translation
@@ -177,6 +180,8 @@ def build_model(
         base.quat = np.asarray(base_pose[1], dtype=float)
 
     for j in spec.joints:
+        # the controller clamps to the effort limit itself and reports the clamped torque
+        j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
         j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
         j.damping = np.zeros(3) if np.ndim(j.damping) else 0.0
         j.frictionloss = 0.0
@@ -321,7 +326,10 @@ def build_model(
         )
 
     model = spec.compile()
-    return _index(robot, model, free, sole_names, site_names, env_names, len(impactors))
+    out = _index(robot, model, free, sole_names, site_names, env_names, len(impactors))
+    lim = np.asarray(robot.model.effortLimit, dtype=float)[6:]
+    out.effort = np.where(lim > 0, lim, np.inf)
+    return out
 
 
 def _index(robot, model, free, sole_names, site_names, env_names, n_impactors) -> BuiltModel:

@@ -64,6 +64,10 @@ class SimConfig:
         noise: measurement corruption (``NoiseConfig.seed`` is replaced by ``seed``).
         settle: time simulated by ``reset()`` before t = 0 so the feet have settled [s].
         kp_scale: scale of the nominal PD stiffness (the inertia bound still applies).
+        torque_limits: clamp the motor torques to the URDF effort limits (the measured torque
+            is then the clamped one). Off by default: TALOS's reduced URDF limits its shoulders
+            to 22 N m, which lets any firm push fold the arm.
+        balance: the CoP balance (pelvis shift) of the standing controller.
     """
 
     robot: str = "talos"
@@ -77,6 +81,8 @@ class SimConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     settle: float = 0.3
     kp_scale: float = 1.0
+    torque_limits: bool = False
+    balance: bool = True
 
 
 class Simulation:
@@ -203,6 +209,8 @@ class Simulation:
             motion=self.config.motion,
             posture=self.posture,
             kp_scale=self.config.kp_scale,
+            balance=self.config.balance,
+            torque_limits=self.config.torque_limits,
         )
         self.pushes: dict[int, ActivePush] = {}
         self._next_push_id = 0
@@ -497,3 +505,49 @@ class Simulation:
         if g < 0 or dist < 0 or g not in self.built.geom_link:
             return None, None
         return self.built.geom_link[g], o + dist * u
+
+    def surface_point(self, link: str, direction_world, offset_world=(0.0, 0.0, 0.0)):
+        """Where a push along ``direction_world`` meets the link's surface (world [m]).
+
+        The line runs along the force direction through the link's geometry centre (shifted by
+        ``offset_world``); the point is where it first enters the link's collision pieces.
+
+        Raises:
+            ValueError: the line misses the link, or the point lies inside another link's
+                geometry (the estimator would then place the contact on that link).
+        """
+        from estimator.geometry import line_piece_interval, point_inside_piece
+
+        u = np.asarray(direction_world, dtype=float)
+        u = u / np.linalg.norm(u)
+        c = self.link_geometry_center(link) + np.asarray(offset_world, dtype=float)
+        d = self.data
+        best = math.inf
+        for p in self.robot.collision.pieces_of_link(link):
+            o_p, u_p = self._to_piece(p, c, u)
+            iv = line_piece_interval(p, o_p, u_p)
+            if iv is not None:
+                best = min(best, iv[0])
+        if not math.isfinite(best):
+            raise ValueError(f"a line along {tuple(u)} through {tuple(c)} misses link {link!r}")
+        point = c + best * u
+        for p in self.robot.collision.pieces:
+            if p.link == link:
+                continue
+            o_p, _ = self._to_piece(p, point, u)
+            if point_inside_piece(p, o_p, 1e-3):
+                raise ValueError(
+                    f"the surface point {tuple(np.round(point, 4))} of {link!r} lies inside "
+                    f"{p.link!r}; choose another offset or direction"
+                )
+        del d
+        return point
+
+    def _to_piece(self, piece, point_world, dir_world):
+        d = self.data
+        body = self.built.body[piece.link]
+        R = d.xmat[body].reshape(3, 3)
+        pl = piece.placement_link
+        Rw = R @ pl.rotation
+        tw = d.xpos[body] + R @ pl.translation
+        return Rw.T @ (point_world - tw), Rw.T @ dir_world

@@ -1,0 +1,63 @@
+"""Command line: ``python -m scenes run FILE.toml [--json OUT] [--trace OUT.npz]`` or ``--all``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .runner import format_report, run_scenario
+from .scenario import ScenarioError, load_scenario, shipped_scenarios
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m scenes", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run scenario files headless and score the estimator")
+    run.add_argument("files", nargs="*", help="scenario TOML files or shipped names")
+    run.add_argument("--all", action="store_true", help="run every shipped scenario")
+    run.add_argument("--json", help="write the report(s) as JSON to this file")
+    run.add_argument("--trace", help="write the measurements (estimator NPZ log) to this file")
+    run.add_argument("--duration", type=float, help="shorten each run to this many seconds")
+    sub.add_parser("list", help="list the shipped scenarios")
+    args = parser.parse_args(argv)
+
+    if args.command == "list":
+        for p in shipped_scenarios():
+            sc = load_scenario(p)
+            print(f"{p.stem:<32} {sc.description}")
+        return 0
+    files = [str(p) for p in shipped_scenarios()] if args.all else list(args.files)
+    if not files:
+        parser.error("give scenario files or --all")
+    if args.trace and len(files) > 1:
+        parser.error("--trace needs exactly one scenario")
+    if args.duration is not None and not args.duration > 0:
+        parser.error(f"--duration must be > 0, got {args.duration}")
+    reports = []
+    for f in files:
+        try:
+            sc = load_scenario(f, duration=args.duration)
+        except ScenarioError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        rep = run_scenario(sc, trace=args.trace)
+        print(format_report(rep), flush=True)
+        reports.append(rep)
+    if len(reports) > 1:
+        print("\nsummary")
+        print(f"  {'scenario':<32} {'result':<6} {'rtf':>6} {'false alarms':>12}")
+        for r in reports:
+            print(
+                f"  {r['scenario']:<32} {'PASS' if r['passed'] else 'FAIL':<6} "
+                f"{r['rtf']:>6.2f} {r['false_alarms']:>12}"
+            )
+        print(f"  {sum(r['passed'] for r in reports)}/{len(reports)} passed")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(reports[0] if len(reports) == 1 else reports, fh, indent=2, default=float)
+    return 0 if all(r["passed"] for r in reports) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,404 @@
+"""Run a scenario headless against the estimator and score it per event.
+
+Scores (per event, over the ticks where its true contact acts):
+    detect_delay_ms: first tick with an unexpected estimated contact (one not on a link that
+        stands on the floor) minus the event's first contact tick.
+    link_est / link_accuracy: most frequent estimated link matched to the event, and the
+        fraction of settled ticks whose matched contact is on the true rigid body.
+    position_error_m / _p95_m: median / 95th percentile distance from the matched estimated
+        point to the true point (force-weighted centroid of the event's contacts).
+    force_error_rel: median |F_est - F_true| / |F_true| over the settled window.
+    peak_force_error_rel: relative error of the largest |F| over the event.
+"Settled" means at least ``settle_window_ms`` after the event's first contact. Matching is greedy
+by distance, each estimated contact serving one event. A false alarm is a rising edge of
+"unexpected contact estimated" while no event acts (nor within 50 ms after one).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from .pushes import Push
+from .scenario import EVENT_TOLERANCE_KEYS, Scenario, load_scenario
+from .simulation import Simulation
+
+GRACE_S = 0.05
+
+
+class _EventLog:
+    def __init__(self, name: str, kind: str, link: str, tolerances: dict) -> None:
+        self.name, self.kind, self.link, self.tolerances = name, kind, link, tolerances
+        self.onset: float | None = None
+        self.last: float | None = None
+        self.detect: float | None = None
+        self.pos_err: list[float] = []
+        self.force_err: list[float] = []
+        self.link_ok: list[bool] = []
+        self.links_est: list[str] = []
+        self.f_true_max = 0.0
+        self.f_est_max = 0.0
+        self.true_link_counts: Counter = Counter()
+
+
+def _aggregate(contacts):
+    """(link, point, force) of a group of true contacts: force-weighted centroid, total force."""
+    forces = np.array([c.wrench_world[:3] for c in contacts])
+    weights = np.linalg.norm(forces, axis=1)
+    total = forces.sum(axis=0)
+    if weights.sum() <= 0:
+        return None
+    point = (np.array([c.point_world for c in contacts]) * weights[:, None]).sum(0) / weights.sum()
+    link = contacts[int(np.argmax(weights))].link
+    return link, point, total
+
+
+def run_scenario(
+    scenario: Scenario | str | Path,
+    *,
+    duration: float | None = None,
+    trace: str | Path | None = None,
+    estimator_config: dict | None = None,
+) -> dict:
+    """Run one scenario and return its JSON-ready report.
+
+    Args:
+        scenario: a ``Scenario`` or a path / shipped name.
+        duration: shorten the run to this many seconds.
+        trace: write the measurements to this NPZ file (estimator replay format).
+        estimator_config: overrides of the scenario's estimator settings.
+    """
+    from estimator import Estimator, EstimatorConfig
+
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    dur = sc.duration if duration is None else min(sc.duration, float(duration))
+    robot = getattr(sc, "_robot", None)
+    sim = Simulation(sc.sim, robot=robot)
+    robot = sim.robot
+    cfg = EstimatorConfig(dt=sc.sim.dt, **{**sc.estimator, **(estimator_config or {})})
+    est = Estimator(robot, cfg)
+    dt = sc.sim.dt
+    kdt = cfg.observer_gain * dt
+
+    floor_links: set[str] = set()
+    if sc.sim.mode != "floating":
+        for foot in sim.sim_data.feet:
+            floor_links |= set(robot.link_descendants(foot))
+    body_of = {n: robot.link_joint_id(n) for n in robot.link_names}
+
+    tol_global = sc.tolerances
+    events: dict[str, _EventLog] = {}
+    source_of: dict[str, str] = {}
+    for p in sc.pushes:
+        events[p.name] = _EventLog(p.name, "push", p.link, _event_tol(tol_global, p.tolerances))
+        source_of[p.name] = p.name
+    for i, imp in enumerate(sc.impacts):
+        events[imp.name] = _EventLog(
+            imp.name,
+            "impactor",
+            imp.link,
+            _event_tol(tol_global, sc.event_tolerances.get(imp.name, {})),
+        )
+        source_of[f"impactor_{i}"] = imp.name
+    for i, tab in enumerate(sc.tables):
+        events[tab.name] = _EventLog(
+            tab.name, "table", "", _event_tol(tol_global, sc.event_tolerances.get(tab.name, {}))
+        )
+        source_of[f"table_{i}"] = tab.name
+    pending = list(sc.pushes)
+    need_contacts = bool(sc.impacts or sc.tables)
+
+    n = int(round(dur / dt))
+    rec = {"t": [], "q": [], "v": [], "tau": [], "ft": [], "tau_ext_true": []} if trace else None
+    filt = np.zeros(robot.nv)
+    prev_true = None
+    obs_rel = 0.0
+    false_alarms = 0
+    false_alarm_ticks = 0
+    alarm_prev = False
+    last_active = -math.inf
+    wall0 = time.perf_counter()
+    ticks = 0
+    for _ in range(n):
+        t_next = sim.time
+        while pending and pending[0].start <= t_next + 1e-9:
+            pe = pending.pop(0)
+            sim.add_push(_make_push(sim, pe))
+        sim.step()
+        ticks += 1
+        m = sim.measurement()
+        e = est.step(m)
+        true_tau = sim.true_tau_ext()
+        if prev_true is not None:
+            filt = (1.0 - kdt) * filt + kdt * prev_true
+        prev_true = true_tau.copy()
+        if e.valid and e.tau_ext is not None:
+            obs_rel = max(
+                obs_rel,
+                float(np.linalg.norm(e.tau_ext - filt)) / max(1.0, float(np.linalg.norm(filt))),
+            )
+        if rec is not None:
+            rec["t"].append(m.t)
+            rec["q"].append(m.q)
+            rec["v"].append(m.v)
+            rec["tau"].append(m.tau)
+            rec["ft"].append(m.ft if m.ft is not None else np.zeros((0, 6)))
+            rec["tau_ext_true"].append(true_tau)
+        # ---- truth per event
+        active: dict[str, tuple] = {}
+        tick = sim._tick
+        if need_contacts:
+            groups: dict[str, list] = {}
+            for c in sim.truth().contacts:
+                name = source_of.get(c.source)
+                if name is not None:
+                    groups.setdefault(name, []).append(c)
+            for name, cs in groups.items():
+                agg = _aggregate(cs)
+                if agg is not None:
+                    active[name] = agg
+        else:
+            for link, p, f, name, _ in tick[6]:
+                if name in events and float(np.linalg.norm(f)) > 0:
+                    active[name] = (link, np.array(p), np.array(f))
+        for link, p, f, name, _ in tick[6]:
+            if name in events and name not in active and float(np.linalg.norm(f)) > 0:
+                active[name] = (link, np.array(p), np.array(f))
+        t = m.t
+        unexpected = [c for c in e.contacts if c.link not in floor_links] if e.valid else []
+        alarm = bool(unexpected)
+        if active:
+            last_active = t
+        elif t - last_active > GRACE_S:
+            if alarm:
+                false_alarm_ticks += 1
+                if not alarm_prev:
+                    false_alarms += 1
+        alarm_prev = alarm
+        if not active:
+            continue
+        # ---- greedy matching of estimated contacts to active events
+        cands = [c for c in (e.contacts if e.valid else []) if np.all(np.isfinite(c.point_world))]
+        pairs = []
+        for name, (link, p, _) in active.items():
+            allowed = [c for c in cands if c.link not in floor_links or link in floor_links]
+            for c in allowed:
+                pairs.append((float(np.linalg.norm(c.point_world - p)), name, id(c), c))
+        pairs.sort(key=lambda x: x[0])
+        used_c, used_e = set(), set()
+        match = {}
+        for dist, name, cid, c in pairs:
+            if name in used_e or cid in used_c:
+                continue
+            used_e.add(name)
+            used_c.add(cid)
+            match[name] = (dist, c)
+        settle = sc.settle_window_ms * 1e-3
+        for name, (link, _, f) in active.items():
+            ev = events[name]
+            if ev.onset is None:
+                ev.onset = t
+            ev.last = t
+            ev.true_link_counts[link] += 1
+            fn = float(np.linalg.norm(f))
+            ev.f_true_max = max(ev.f_true_max, fn)
+            if ev.detect is None and alarm:
+                ev.detect = t
+            mt = match.get(name)
+            if mt is not None:
+                ev.f_est_max = max(ev.f_est_max, float(np.linalg.norm(mt[1].wrench_world[:3])))
+            if t < ev.onset + settle - 1e-9:
+                continue
+            if mt is None:
+                ev.link_ok.append(False)
+                continue
+            dist, c = mt
+            ev.pos_err.append(dist)
+            ev.force_err.append(float(np.linalg.norm(c.wrench_world[:3] - f)) / max(fn, 1e-9))
+            ev.link_ok.append(body_of.get(c.link) == body_of.get(link))
+            ev.links_est.append(c.link)
+        if sim.fallen and not sc.tolerances.get("continue_after_fall", False):
+            pass
+        if sim.diverged:
+            break
+    wall = time.perf_counter() - wall0
+    sim_time = ticks * dt
+    rtf = sim_time / wall if wall > 0 else math.inf
+
+    report_events = []
+    failures: list[str] = []
+    for ev in events.values():
+        r = _event_report(ev)
+        r["failures"] = _check_event(ev, r)
+        r["passed"] = not r["failures"]
+        failures += [f"{ev.name}: {x}" for x in r["failures"]]
+        report_events.append(r)
+    tol = sc.tolerances
+    if "false_alarms" in tol and false_alarms > tol["false_alarms"]:
+        failures.append(f"false_alarms {false_alarms} > {tol['false_alarms']:g}")
+    if "observer_rel" in tol and obs_rel > tol["observer_rel"]:
+        failures.append(f"observer_rel {obs_rel:.3g} > {tol['observer_rel']:g}")
+    if "min_rtf" in tol and rtf < tol["min_rtf"]:
+        failures.append(f"rtf {rtf:.2f} < {tol['min_rtf']:g}")
+    if tol.get("survive", False) and sim.fallen:
+        failures.append(
+            "the robot fell: "
+            + "; ".join(f"{k} at {t:.3f} s" for t, k, _ in sim.events if k in ("fall", "diverged"))
+        )
+    report = {
+        "scenario": sc.name,
+        "file": sc.path,
+        "passed": not failures,
+        "failures": failures,
+        "rtf": rtf,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall,
+        "false_alarms": false_alarms,
+        "false_alarm_ticks": false_alarm_ticks,
+        "observer_rel_error": obs_rel,
+        "fallen": bool(sim.fallen),
+        "sim_events": [{"t": t, "kind": k, "detail": d} for t, k, d in sim.events],
+        "events": report_events,
+    }
+    if trace:
+        _write_trace(trace, rec, robot, sc, dt)
+        report["trace"] = str(trace)
+    return report
+
+
+def _event_tol(global_tol: dict, own: dict) -> dict:
+    out = {k: v for k, v in global_tol.items() if k in EVENT_TOLERANCE_KEYS}
+    out.update(own)
+    return out
+
+
+def _make_push(sim: Simulation, pe) -> Push:
+    if pe.point_link is not None:
+        return Push(
+            link=pe.link,
+            point_link=pe.point_link,
+            force_world=pe.force,
+            profile=pe.profile,
+            start=pe.start,
+            duration=pe.duration,
+            rise=pe.rise,
+            frame=pe.frame,
+            name=pe.name,
+        )
+    direction = np.asarray(pe.force, dtype=float)
+    if pe.frame == "link":
+        body = sim.built.body[pe.link]
+        direction = sim.data.xmat[body].reshape(3, 3) @ direction
+    point = sim.surface_point(pe.link, direction, pe.offset_world)
+    return Push(
+        link=pe.link,
+        point_world=tuple(point),
+        force_world=pe.force,
+        profile=pe.profile,
+        start=pe.start,
+        duration=pe.duration,
+        rise=pe.rise,
+        frame=pe.frame,
+        name=pe.name,
+    )
+
+
+def _event_report(ev: _EventLog) -> dict:
+    pos = np.array(ev.pos_err)
+    fe = np.array(ev.force_err)
+    link_true = ev.true_link_counts.most_common(1)[0][0] if ev.true_link_counts else ev.link
+    return {
+        "name": ev.name,
+        "kind": ev.kind,
+        "link_true": link_true,
+        "link_est": Counter(ev.links_est).most_common(1)[0][0] if ev.links_est else None,
+        "onset_s": ev.onset,
+        "detect_delay_ms": None
+        if ev.detect is None or ev.onset is None
+        else round((ev.detect - ev.onset) * 1e3, 6),
+        "link_accuracy": float(np.mean(ev.link_ok)) if ev.link_ok else None,
+        "position_error_m": float(np.median(pos)) if pos.size else None,
+        "position_error_p95_m": float(np.percentile(pos, 95)) if pos.size else None,
+        "force_error_rel": float(np.median(fe)) if fe.size else None,
+        "peak_force_true_n": ev.f_true_max,
+        "peak_force_est_n": ev.f_est_max,
+        "peak_force_error_rel": abs(ev.f_est_max - ev.f_true_max) / ev.f_true_max
+        if ev.f_true_max > 0
+        else None,
+        "settled_ticks": len(ev.link_ok),
+    }
+
+
+_CHECKS = {
+    "detect_delay_ms": ("detect_delay_ms", "max"),
+    "link_accuracy": ("link_accuracy", "min"),
+    "position_error_median_m": ("position_error_m", "max"),
+    "position_error_p95_m": ("position_error_p95_m", "max"),
+    "force_error_rel": ("force_error_rel", "max"),
+    "peak_force_error_rel": ("peak_force_error_rel", "max"),
+}
+
+
+def _check_event(ev: _EventLog, r: dict) -> list[str]:
+    out = []
+    if ev.onset is None:
+        return ["the event never touched the robot"]
+    for key, limit in ev.tolerances.items():
+        field_, sense = _CHECKS[key]
+        val = r[field_]
+        if val is None:
+            out.append(f"{field_} unavailable (nothing estimated), tolerance {key} = {limit:g}")
+        elif sense == "max" and val > limit + 1e-12:
+            out.append(f"{field_} {val:.4g} > {limit:g}")
+        elif sense == "min" and val < limit - 1e-12:
+            out.append(f"{field_} {val:.4g} < {limit:g}")
+    return out
+
+
+def _write_trace(path, rec, robot, sc: Scenario, dt: float) -> None:
+    """NPZ: t (N,), q (N,nq), v (N,nv), tau (N,nj), ft (N,S,6), ft_names (S,), robot, dt."""
+    S = len(robot.sensors)
+    n = len(rec["t"])
+    ft = np.array(rec["ft"]).reshape(n, S, 6) if n else np.zeros((0, S, 6))
+    sensors = sc.sim.sensors if isinstance(sc.sim.sensors, str) else "custom"
+    np.savez(
+        path,
+        t=np.array(rec["t"]),
+        q=np.array(rec["q"]).reshape(n, robot.nq),
+        v=np.array(rec["v"]).reshape(n, robot.nv),
+        tau=np.array(rec["tau"]).reshape(n, robot.nj),
+        ft=ft,
+        ft_names=np.array([s.name for s in robot.sensors], dtype=str),
+        robot=np.array(sc.sim.robot),
+        sensors=np.array(sensors),
+        dt=np.array(dt),
+        tau_ext_true=np.array(rec["tau_ext_true"]).reshape(n, robot.nv),
+    )
+
+
+def format_report(report: dict) -> str:
+    """Human-readable lines for one scenario report."""
+    lines = [
+        f"scenario {report['scenario']}: {'PASS' if report['passed'] else 'FAIL'}  "
+        f"rtf {report['rtf']:.2f}  false alarms {report['false_alarms']}  "
+        f"observer rel {report['observer_rel_error']:.2e}  fallen {report['fallen']}"
+    ]
+
+    def fmt(x, scale=1.0, spec=".1f"):
+        return "-" if x is None else format(x * scale, spec)
+
+    for ev in report["events"]:
+        lines.append(
+            f"  {ev['name']:<18} true {ev['link_true']:<26} est {str(ev['link_est']):<26} "
+            f"delay {fmt(ev['detect_delay_ms'])} ms  pos {fmt(ev['position_error_m'], 1e3)} mm "
+            f"(p95 {fmt(ev['position_error_p95_m'], 1e3)})  "
+            f"force {fmt(ev['force_error_rel'], 100)} %"
+            f"  link ok {fmt(ev['link_accuracy'], 100, '.0f')} %"
+        )
+    for f in report["failures"]:
+        lines.append(f"  FAIL {f}")
+    return "\n".join(lines)

@@ -1,0 +1,131 @@
+"""Bridge conventions: MuJoCo state and F/T readings against the estimator's Pinocchio model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from scenes import Push, SimConfig, Simulation
+
+
+@pytest.fixture(scope="module")
+def pushed_talos():
+    sim = Simulation(SimConfig(robot="talos", sensors="paper", settle=0.2))
+    sim.add_push(
+        Push(link="arm_left_4_link", point_link=(0.0, 0.05, -0.1), force_world=(10.0, -30.0, 5.0))
+    )
+    sim.add_push(
+        Push(link="leg_right_3_link", point_link=(0.05, 0.0, -0.2), force_world=(-20.0, 0.0, 0.0))
+    )
+    sim.step(30)
+    m0 = sim.measurement()
+    truth = sim.truth()
+    ft = m0.ft.copy()
+    sim.step()
+    m1 = sim.measurement()
+    return sim, m0, m1, truth, ft
+
+
+def _pin_acceleration(m0, m1, dt):
+    """Acceleration of tick 0 in Pinocchio's local convention from two consecutive samples."""
+    r0 = pin.Quaternion(m0.q[6], *m0.q[3:6]).toRotationMatrix()
+    r1 = pin.Quaternion(m1.q[6], *m1.q[3:6]).toRotationMatrix()
+    a = (m1.v - m0.v) / dt
+    vw0, vw1 = r0 @ m0.v[:3], r1 @ m1.v[:3]
+    a[:3] = r0.T @ (vw1 - vw0) / dt - np.cross(m0.v[3:6], m0.v[:3])
+    return a
+
+
+def _external_forces(robot, data, truth):
+    fext = [pin.Force.Zero() for _ in range(robot.model.njoints)]
+    for c in truth.contacts:
+        j = robot.link_joint_id(c.link)
+        f = c.wrench_world[:3]
+        mom = np.cross(c.point_world, f) + c.wrench_world[3:]
+        fext[j] += data.oMi[j].actInv(pin.Force(f, mom))
+    return fext
+
+
+def test_dynamics_with_true_contacts_reproduce_measured_torques(pushed_talos):
+    sim, m0, m1, truth, _ = pushed_talos
+    robot = sim.robot
+    model, data = robot.model, robot.model.createData()
+    a = _pin_acceleration(m0, m1, sim.dt)
+    pin.forwardKinematics(model, data, m0.q)
+    tau = pin.rnea(model, data, m0.q, m0.v, a, _external_forces(robot, data, truth))
+    assert np.abs(tau[:6]).max() < 1e-6 * 900  # base: no actuation
+    np.testing.assert_allclose(tau[6:], m0.tau, atol=1e-6 * 900)
+
+
+def test_ft_readings_equal_pinocchio_internal_wrench(pushed_talos):
+    sim, m0, m1, truth, ft = pushed_talos
+    robot = sim.robot
+    model, data = robot.model, robot.model.createData()
+    a = _pin_acceleration(m0, m1, sim.dt)
+    pin.forwardKinematics(model, data, m0.q)
+    pin.rnea(model, data, m0.q, m0.v, a, _external_forces(robot, data, truth))
+    checked = 0
+    for s in robot.sensors:
+        if not s.at_joint:
+            continue
+        expected = s.placement_joint.actInv(data.f[s.joint_id]).vector
+        np.testing.assert_allclose(
+            ft[s.index], expected, atol=1e-6 * max(1.0, np.abs(expected).max())
+        )
+        checked += 1
+    assert checked == 7  # feet, hips, shoulders, torso
+
+
+def test_wrist_sensor_carries_the_hand_weight_when_fixed():
+    sim = Simulation(SimConfig(robot="talos", mode="fixed", sensors="distal"))
+    sim.step(1)
+    m = sim.measurement()
+    robot = sim.robot
+    s = robot.sensor("left_hand")
+    # static: parent supports the carried subtree against gravity
+    d = sim.data
+    mass, com = 0.0, np.zeros(3)
+    for link in s.links:
+        b = sim.built.body[link]
+        mass += sim.model.body_mass[b]
+        com += sim.model.body_mass[b] * d.xipos[b]
+    com /= mass
+    site = d.site(f"ft_{s.name}")
+    R = site.xmat.reshape(3, 3)
+    f_world = np.array([0.0, 0.0, 9.81 * mass])
+    m_world = np.cross(com - site.xpos, f_world)
+    # the first tick starts at rest: acceleration is small but not zero; compare loosely
+    np.testing.assert_allclose(m.ft[s.index, :3], R.T @ f_world, atol=0.05 * 9.81 * mass)
+    np.testing.assert_allclose(m.ft[s.index, 3:], R.T @ m_world, atol=0.05)
+    assert mass > 1.0
+
+
+def test_state_round_trip_matches_estimator_kinematics():
+    sim = Simulation(SimConfig(robot="g1", mode="floating", sensors="distal"))
+    rng = np.random.default_rng(3)
+    d = sim.data
+    d.qvel[: sim.built.nv_robot] = rng.normal(size=sim.built.nv_robot)
+    d.qpos[3:7] = rng.normal(size=4)
+    d.qpos[3:7] /= np.linalg.norm(d.qpos[3:7])
+    sim.step()
+    m = sim.measurement()
+    robot = sim.robot
+    model, data = robot.model, robot.model.createData()
+    pin.forwardKinematics(model, data, m.q, m.v)
+    pin.updateFramePlacements(model, data)
+    for link in ("left_wrist_yaw_link", "right_ankle_roll_link", "head_link", "pelvis"):
+        fid = robot.link_frame_id(link)
+        b = sim.built.body[link]
+        np.testing.assert_allclose(data.oMf[fid].translation, d.xpos[b], atol=1e-9)
+        np.testing.assert_allclose(data.oMf[fid].rotation, d.xmat[b].reshape(3, 3), atol=1e-9)
+    # velocity of the wrist: Pinocchio (local convention) vs MuJoCo's body velocity
+    import mujoco
+
+    fid = robot.link_frame_id("left_wrist_yaw_link")
+    b = sim.built.body["left_wrist_yaw_link"]
+    vel = np.zeros(6)
+    mujoco.mj_objectVelocity(sim.model, d, mujoco.mjtObj.mjOBJ_XBODY, b, vel, 1)
+    v_pin = pin.getFrameVelocity(model, data, fid, pin.ReferenceFrame.LOCAL)
+    np.testing.assert_allclose(v_pin.angular, vel[:3], atol=1e-9)
+    np.testing.assert_allclose(v_pin.linear, vel[3:], atol=1e-9)
