@@ -43,6 +43,11 @@ def robot_for_sensor_names(robot: RobotModel, names: Sequence[str], where: str) 
     """
     names = [str(n) for n in names]
     valid = [s.name for s in robot.sensors]
+    if names and not valid:
+        raise EstimatorError(
+            f"{where}: F/T readings given but the sensor layout has none (use --layout paper "
+            "or distal)"
+        )
     if len(set(names)) != len(names):
         raise EstimatorError(f"{where}: duplicate sensor names in {names}")
     for n in names:
