@@ -45,6 +45,12 @@ def _quat_xyzw_to_matrix(quat: np.ndarray) -> np.ndarray:
     )
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
 def velocity_change(
     q_prev: np.ndarray, v_prev: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float
 ) -> np.ndarray:
@@ -58,7 +64,7 @@ def velocity_change(
     r_now = _quat_xyzw_to_matrix(q[3:7])
     vw_prev = r_prev @ v_prev[:3]
     vw_now = r_now @ v[:3]
-    a[:3] = r_prev.T @ (vw_now - vw_prev) / dt - np.cross(v_prev[3:6], v_prev[:3])
+    a[:3] = r_prev.T @ (vw_now - vw_prev) / dt - _cross3(v_prev[3:6], v_prev[:3])
     return a
 
 

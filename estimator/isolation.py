@@ -91,6 +91,10 @@ class Isolator:
             sn.name: {link for link, g in seg.items() if g == sn.name} for sn in robot.sensors
         }
         self.segment_links["root"] = {link for link, g in seg.items() if g == "root"}
+        self.segment_rows_internal = {
+            name: np.array([self.vidx[j] for j in js], dtype=int)
+            for name, js in self.segment_joints.items()
+        }
         self.root_rows = np.r_[np.arange(6), [self.vidx[j] for j in self.root_joints]].astype(int)
         self.all_rows = np.arange(model.nv)
         # known end-effector contacts
@@ -113,6 +117,32 @@ class Isolator:
     def update_kinematics(self, q: np.ndarray) -> None:
         """Joint placements and Jacobians at q (call before the queries below)."""
         pin.computeJointJacobians(self.model, self.data, q)
+
+    def joint_poses(self, joints) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations (n, 3, 3) and positions (n, 3) of the given joint frames."""
+        h = np.array([self.data.oMi[j].homogeneous for j in joints]).reshape(-1, 4, 4)
+        return h[:, :3, :3], h[:, :3, 3]
+
+    def support_mask(self, joint: int) -> np.ndarray:
+        """(nv,) bool: the velocity coordinates that move the body of ``joint``."""
+        mask = np.zeros(self.model.nv, dtype=bool)
+        j = int(joint)
+        while j > 0:
+            iv, nvj = self.model.idx_vs[j], self.model.nvs[j]
+            mask[iv : iv + nvj] = True
+            j = int(self.parents[j])
+        return mask
+
+    def segment_consistent(self, sensor_name, body_joint, w_seg_origin, tau_ext, children):
+        """Whether one contact on ``body_joint`` explains the joint torques inside the segment."""
+        joints = self.segment_joints[sensor_name]
+        if not joints:
+            return True
+        idx = self.segment_rows_internal[sensor_name]
+        pred = self.jacobian_world(body_joint)[:, idx].T @ w_seg_origin
+        for joint, w in children:
+            pred = pred + self.jacobian_world(joint)[:, idx].T @ w
+        return bool(np.all(np.abs(tau_ext[idx] - pred) <= self.row_threshold[idx]))
 
     def jacobian_world(self, joint: int) -> np.ndarray:
         """(6, nv) Jacobian of the body's spatial velocity at the world origin."""
@@ -185,7 +215,7 @@ class Isolator:
             nan = np.full(3, np.nan)
             return None, -1, nan, nan, m.copy()
         d = f / fn
-        x0 = np.cross(f, m) / (fn * fn)
+        x0 = _cross3(f, m) / (fn * fn)
         pure = (m @ d) * d
         lam, piece = self.intersect(x0, d, piece_ids)
         if piece < 0:
@@ -505,7 +535,7 @@ class Isolator:
         """Contact of one sensor segment from its external wrench (moment about the sensor)."""
         w0 = np.r_[
             wrench_sensor_world[:3],
-            wrench_sensor_world[3:] + np.cross(sensor_origin, wrench_sensor_world[:3]),
+            wrench_sensor_world[3:] + _cross3(sensor_origin, wrench_sensor_world[:3]),
         ]
         sensor = self.robot.sensor(sensor_name)
         known = self.known_segments.get(sensor_name)
@@ -553,7 +583,13 @@ class Isolator:
 def _about(w_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
     """World wrench (f, m about origin) -> (f, m about point)."""
     f = w_origin[:3]
-    return np.r_[f, w_origin[3:] - np.cross(point, f)]
+    return np.concatenate((f, w_origin[3:] - _cross3(point, f)))
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
 
 
 def _skew(p: np.ndarray) -> np.ndarray:

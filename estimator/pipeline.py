@@ -59,6 +59,14 @@ class _Analyser:
         self.top = [s.index for s in robot.top_sensors]
         self.root_links = {link for link, seg in robot.link_segment.items() if seg == "root"}
         self.nj = robot.nj
+        self.sensor_offsets = np.array(
+            [s.placement_joint.translation for s in robot.sensors]
+        ).reshape(-1, 3)
+        index = {s.name: s.index for s in robot.sensors}
+        self.children = [[index[c] for c in s.children] for s in robot.sensors]
+        self.top_masks = np.array(
+            [self.iso.support_mask(self.sensor_joints[i]) for i in self.top], dtype=float
+        ).T.reshape(robot.nv, -1)
 
     def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None) -> Estimate:
         """One sample. ``lag`` filters the F/T wrenches like the observer filters tau_ext.
@@ -84,43 +92,43 @@ class _Analyser:
                     f"{[s.name for s in robot.sensors]}"
                 )
             f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft)
-            oMi = iso.data.oMi
+            rot, pos = iso.joint_poses(self.sensor_joints)
+            f_w = np.einsum("sij,sj->si", rot, f_d_joint[:, :3])
             w_d = np.empty_like(f_d_joint)
-            origins = np.empty((len(self.sensor_joints), 3))
-            for i, s in enumerate(robot.sensors):
-                mj = oMi[s.joint_id]
-                w_d[i] = mj.act(pin.Force(f_d_joint[i])).vector
-                origins[i] = mj.act(s.placement_joint.translation)
+            w_d[:, :3] = f_w
+            w_d[:, 3:] = np.einsum("sij,sj->si", rot, f_d_joint[:, 3:]) + cross_rows(pos, f_w)
+            origins = pos + np.einsum("sij,sj->si", rot, self.sensor_offsets)
             w_seg = self.comp.segment_matrix @ w_d
             w_d_lag = w_d if lag is None else lag(w_d)
             w_seg_lag = self.comp.segment_matrix @ w_d_lag
-            tau_res = tau_ext.copy()
-            for i in self.top:
-                tau_res -= iso.jacobian_world(self.sensor_joints[i]).T @ w_d_lag[i]
-            for i, s in enumerate(robot.sensors):
-                f = w_seg[i, :3]
-                m_s = w_seg[i, 3:] - np.cross(origins[i], f)
-                est.segment_wrench_world[s.name] = np.r_[f, m_s]
-                on = bool(
-                    np.linalg.norm(f) > cfg.sensor_force_threshold
-                    or np.linalg.norm(m_s) > cfg.sensor_moment_threshold
-                )
-                est.segment_active[s.name] = on
-                if not on:
-                    continue
+            jt_all = iso.data.J.T  # (nv, 6) per column block: world Jacobian columns
+            tau_res = tau_ext - ((jt_all @ w_d_lag[self.top].T) * self.top_masks).sum(axis=1)
+            f_seg = w_seg[:, :3]
+            m_seg = w_seg[:, 3:] - cross_rows(origins, f_seg)
+            seg_local = np.concatenate([f_seg, m_seg], axis=1)
+            est.segment_wrench_world = seg_local
+            on_all = (np.sqrt((f_seg * f_seg).sum(axis=1)) > cfg.sensor_force_threshold) | (
+                np.sqrt((m_seg * m_seg).sum(axis=1)) > cfg.sensor_moment_threshold
+            )
+            est.segment_active = on_all
+            for i in np.flatnonzero(on_all):
+                s = robot.sensors[i]
                 sensed.add(s.name)
+                single = iso.ft_segment_contact(s.name, seg_local[i], origins[i])
                 if cfg.method == "ft" or s.name in iso.known_segments:
-                    contacts.append(iso.ft_segment_contact(s.name, np.r_[f, m_s], origins[i]))
+                    contacts.append(single)
                     continue
-                children = [
-                    (robot.sensor(c).joint_id, w_d_lag[robot.sensor(c).index]) for c in s.children
-                ]
+                children = [(robot.sensors[c].joint_id, w_d_lag[c]) for c in self.children[i]]
+                if single.isolated and iso.segment_consistent(
+                    s.name, single.body_joint, w_seg_lag[i], tau_ext, children
+                ):
+                    contacts.append(single)
+                    continue
                 found, rd_s, amb_s, msg_s = iso.segment_path(
                     s.name, w_seg_lag[i], tau_ext, children
                 )
                 if len(found) <= 1 and not amb_s:
-                    # one contact: take it from the instantaneous wrench (no observer lag)
-                    found = [iso.ft_segment_contact(s.name, np.r_[f, m_s], origins[i])]
+                    found = [single]
                 contacts.extend(found)
                 seg_rd += rd_s
                 seg_amb = seg_amb or amb_s
@@ -161,6 +169,15 @@ class _Analyser:
             active_chains.add(chain_of[j + 2])
         est.chains_active = {name: name in active_chains for name in robot.chains}
         return est
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (faster than np.cross for small n)."""
+    out = np.empty_like(b)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def _root_candidate(robot):

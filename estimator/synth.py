@@ -106,3 +106,43 @@ def ideal_filter(x: np.ndarray, gain: float, dt: float) -> np.ndarray:
     for k in range(1, len(x)):
         r[k] = r[k - 1] + gain * dt * (x[k - 1] - r[k - 1])
     return r
+
+
+def static_standing(robot: RobotModel, q: np.ndarray | None = None, gravity=(0.0, 0.0, -9.81)):
+    """A robot standing still on its feet: (q, tau (nj,), feet wrenches, F/T readings (S, 6)).
+
+    The ground reaction on the two feet is the minimum-norm pair of wrenches at the soles that
+    balances gravity on the base coordinates; the joint torques hold the rest.
+    """
+    from .dynamics import LoadCompensator
+
+    model = robot.model.copy()
+    model.gravity = pin.Motion(np.r_[np.asarray(gravity, dtype=float), np.zeros(3)])
+    data = model.createData()
+    q = robot.standing_configuration() if q is None else np.asarray(q, dtype=float)
+    g = pin.computeGeneralizedGravity(model, data, q)
+    pin.computeJointJacobians(model, data, q)
+    feet = [(link, p) for link, p in robot.end_effectors][:2]
+    jacs = []
+    points = []
+    for link, p in feet:
+        jid = robot.link_joint_id(link)
+        jacs.append(pin.getJointJacobian(model, data, jid, pin.ReferenceFrame.WORLD))
+        m = data.oMi[jid] * robot.link_placement_joint(link)
+        points.append(m.act(p))
+    jc = np.vstack(jacs)  # (12, nv) world-origin wrenches
+    lam = np.linalg.lstsq(jc[:, :6].T, g[:6], rcond=None)[0]
+    tau = g[6:] - jc[:, 6:].T @ lam
+    wrenches = lam.reshape(2, 6)
+    readings = np.zeros((len(robot.sensors), 6))
+    if robot.sensors:
+        comp = LoadCompensator(robot, gravity=gravity)
+        ext = np.zeros((len(robot.sensors), 6))
+        for s in robot.sensors:
+            mj = data.oMi[s.joint_id]
+            for (link, _), w in zip(feet, wrenches, strict=True):
+                if link in s.links:
+                    ext[s.index] += mj.actInv(pin.Force(w)).vector
+        zero = np.zeros(robot.nv)
+        readings = comp.readings_from_external(q, zero, zero, ext)
+    return q, tau, wrenches, readings

@@ -139,9 +139,9 @@ class Estimate:
         joint_active: (nj,) joints over threshold in the residual used for detection.
         base_active: base over threshold.
         chains_active: chain name -> detected.
-        segment_wrench_world: sensor name -> (6,) external wrench on the sensor's segment (force,
-            moment about the sensor origin; world axes).
-        segment_active: sensor name -> over threshold.
+        segment_wrench_world: (S, 6) external wrench on each sensor's segment (force, moment
+            about the sensor origin; world axes), rows in ``RobotModel.sensors`` order.
+        segment_active: (S,) bool, segment over threshold.
         qdd_hat: (nv,) acceleration estimate used for load compensation.
         message: human-readable note (why invalid or ambiguous).
     """
@@ -158,8 +158,8 @@ class Estimate:
     joint_active: np.ndarray | None = None
     base_active: bool = False
     chains_active: dict[str, bool] = field(default_factory=dict)
-    segment_wrench_world: dict[str, np.ndarray] = field(default_factory=dict)
-    segment_active: dict[str, bool] = field(default_factory=dict)
+    segment_wrench_world: np.ndarray | None = None
+    segment_active: np.ndarray | None = None
     qdd_hat: np.ndarray | None = None
     message: str = ""
 
