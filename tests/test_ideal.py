@@ -1,0 +1,195 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from estimator import Estimate, load_robot
+from estimator.ideal import (
+    draw_case,
+    end_effector_regions,
+    joint_torque_rank_deficit,
+    run_ideal,
+    score_case,
+)
+from estimator.sampling import SurfaceSampler
+from estimator.types import ContactEstimate
+
+REQUIRED = {
+    "cases",
+    "isolated",
+    "success_rate",
+    "max_position_error_m",
+    "mean_position_error_m",
+    "max_force_error_rel",
+    "by_rank_deficit",
+    "mean_time_ms",
+    "max_time_ms",
+}
+
+
+def test_single_contacts_on_talos_are_isolated_exactly_by_joint_torques(talos_paper):
+    r = run_ideal("talos", "single", 50, seed=3, method="jt", robot=talos_paper)["jt"]
+    assert REQUIRED <= set(r)
+    assert r["cases"] == 50
+    assert r["success_rate"] == 1.0 and r["isolated"] == 50
+    assert r["max_position_error_m"] <= 1e-6
+    assert r["max_force_error_rel"] <= 1e-6
+    assert r["by_rank_deficit"] == {"0": {"count": 50, "success": 50}}
+    assert 0 < r["mean_time_ms"] <= r["max_time_ms"]
+
+
+def test_ft_method_isolates_sensed_single_contacts_by_ft_path_alone(talos_paper):
+    r = run_ideal("talos", "single", 40, seed=5, method="ft", robot=talos_paper)["ft"]
+    assert r["success_rate"] == 1.0
+    assert 0 < r["sensed_cases"] < 40  # some contacts land on the unsensed pelvis / torso_1
+    assert r["sensed_success"] == r["sensed_cases"]
+
+
+def test_pair_cases_with_full_rank_all_succeed_and_deficient_ones_are_flagged(talos_paper):
+    res = run_ideal("talos", "pair", 40, seed=1, method="jt", robot=talos_paper)
+    r = res["jt"]
+    groups = r["by_rank_deficit"]
+    assert sum(g["count"] for g in groups.values()) == 40
+    assert groups["0"]["success"] == groups["0"]["count"] > 0
+    assert any(int(k) > 0 for k in groups)  # same-chain neighbours do occur
+    assert r["silent_failures"] == 0  # every failure is reported as ambiguous
+    assert res["meta"]["rd_mismatches"] == 0  # library RD helper agrees with our SVD
+
+
+def test_manip_with_ft_sensors_recovers_end_effector_wrenches_and_collision(talos_paper):
+    r = run_ideal("talos", "manip", 15, seed=2, method="ft", robot=talos_paper)["ft"]
+    assert r["success_rate"] == 1.0
+    assert r["max_force_error_rel"] <= 1e-6
+
+
+def test_g1_single_runs_the_same_analysis(g1_paper):
+    r = run_ideal("g1", "single", 20, seed=0, method="both", robot=g1_paper)
+    assert r["meta"]["robot"] == "g1"
+    assert r["jt"]["success_rate"] == 1.0 and r["jt"]["max_position_error_m"] <= 1e-6
+    assert r["ft"]["success_rate"] == 1.0
+
+
+def test_manip_collision_avoids_end_effector_regions(talos_paper):
+    regions = end_effector_regions(talos_paper)
+    assert "wrist_left_ft_tool_link" in regions["wrist_left_ft_tool_link"]
+    assert "arm_left_7_link" not in regions["wrist_left_ft_tool_link"]
+    assert "leg_left_6_link" in regions["left_sole_link"]
+    forbidden = set().union(*regions.values())
+    allowed = {p.link for p in talos_paper.collision.pieces} - forbidden
+    rng = np.random.default_rng(0)
+    sampler = SurfaceSampler(talos_paper)
+    for _ in range(10):
+        _, contacts = draw_case("manip", talos_paper, sampler, rng, allowed)
+        assert [c.end_effector for c in contacts] == [True] * 4 + [False]
+        assert contacts[-1].link not in forbidden
+
+
+def test_two_contacts_on_one_body_have_rank_deficit_six(talos_paper):
+    robot = talos_paper
+    rng = np.random.default_rng(0)
+    sampler = SurfaceSampler(robot)
+    q = robot.nominal_configuration()
+    sampler.set_configuration(q)
+    a = sampler.sample(rng, links={"arm_left_4_link"})
+    b = sampler.sample(rng, links={"arm_left_4_link"})
+    far = sampler.sample(rng, links={"leg_right_4_link"})
+    data = robot.model.createData()
+    assert joint_torque_rank_deficit(robot, data, q, [a, b]) == 6
+    assert joint_torque_rank_deficit(robot, data, q, [a, far]) == 0
+
+
+def test_scoring_rejects_a_point_off_by_a_millimetre(talos_paper):
+    import pinocchio as pin
+
+    robot = talos_paper
+    rng = np.random.default_rng(4)
+    sampler = SurfaceSampler(robot)
+    q = robot.nominal_configuration()
+    sampler.set_configuration(q)
+    c = sampler.sample(rng)
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, q)
+
+    def estimate(offset):
+        p = c.point_world + offset
+        ce = ContactEstimate(
+            link=c.link,
+            point_world=p,
+            wrench_world=np.r_[c.force_world, np.zeros(3)],
+            method="jt",
+            kind="collision",
+            isolated=True,
+            segment="root",
+            body_joint=c.joint_id,
+        )
+        return Estimate(t=0.0, detected=True, contacts=[ce], detected_links=[c.link])
+
+    ok = score_case(robot, data, [c], estimate(np.zeros(3)), tol=1e-6, force_tol=1e-6, time_ms=0)
+    bad = score_case(
+        robot, data, [c], estimate(np.array([1e-3, 0, 0])), tol=1e-6, force_tol=1e-6, time_ms=0
+    )
+    assert ok.success and not bad.success
+    assert bad.matches[0].position_error == pytest.approx(1e-3)
+
+
+def test_cli_writes_json_table_and_figures(tmp_path):
+    out = tmp_path / "pair.json"
+    plots = tmp_path / "plots"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "estimator.ideal",
+            "pair",
+            "--robot",
+            "talos",
+            "--n",
+            "12",
+            "--seed",
+            "7",
+            "--method",
+            "both",
+            "--json",
+            str(out),
+            "--plot",
+            str(plots),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "success" in proc.stdout and "jt" in proc.stdout
+    res = json.loads(out.read_text())
+    for m in ("jt", "ft"):
+        assert REQUIRED <= set(res[m])
+        assert res[m]["cases"] == 12
+    assert "sensed_success_rate" in res["ft"]
+    names = sorted(p.name for p in plots.glob("*.png"))
+    assert names == [
+        "fig2_talos_pair_ft.png",
+        "fig2_talos_pair_jt.png",
+        "fig3_talos_pair_ft.png",
+        "fig3_talos_pair_jt.png",
+    ]
+    assert all((plots / n).stat().st_size > 10_000 for n in names)
+
+
+def test_cli_rejects_unknown_robot_without_traceback():
+    proc = subprocess.run(
+        [sys.executable, "-m", "estimator.ideal", "single", "--robot", "atlas", "--n", "2"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "valid choices" in proc.stderr and "talos" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_layout_none_forbids_ft_method():
+    robot = load_robot("talos", sensors="none")
+    with pytest.raises(ValueError, match="needs F/T sensors"):
+        run_ideal("talos", "single", 2, method="ft", layout="none", robot=robot)
