@@ -35,13 +35,14 @@ from .model import RobotModel
 
 
 def _quat_xyzw_to_matrix(quat: np.ndarray) -> np.ndarray:
-    x, y, z, w = quat / np.linalg.norm(quat)
+    x, y, z, w = quat.tolist()
+    n = 1.0 / (x * x + y * y + z * z + w * w)
     return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
+        (
+            (1 - 2 * n * (y * y + z * z), 2 * n * (x * y - z * w), 2 * n * (x * z + y * w)),
+            (2 * n * (x * y + z * w), 1 - 2 * n * (x * x + z * z), 2 * n * (y * z - x * w)),
+            (2 * n * (x * z - y * w), 2 * n * (y * z + x * w), 1 - 2 * n * (x * x + y * y)),
+        )
     )
 
 
@@ -52,7 +53,13 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def velocity_change(
-    q_prev: np.ndarray, v_prev: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float
+    q_prev: np.ndarray,
+    v_prev: np.ndarray,
+    q: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    rot_prev: np.ndarray | None = None,
+    rot_now: np.ndarray | None = None,
 ) -> np.ndarray:
     """Acceleration (nv,) in Pinocchio's local convention over one sample of length dt [s].
 
@@ -60,8 +67,8 @@ def velocity_change(
     frame of the earlier sample with the transport term ``-omega x v_lin``.
     """
     a = (v - v_prev) / dt
-    r_prev = _quat_xyzw_to_matrix(q_prev[3:7])
-    r_now = _quat_xyzw_to_matrix(q[3:7])
+    r_prev = _quat_xyzw_to_matrix(q_prev[3:7]) if rot_prev is None else rot_prev
+    r_now = _quat_xyzw_to_matrix(q[3:7]) if rot_now is None else rot_now
     vw_prev = r_prev @ v_prev[:3]
     vw_now = r_now @ v[:3]
     a[:3] = r_prev.T @ (vw_now - vw_prev) / dt - _cross3(v_prev[3:6], v_prev[:3])
@@ -97,14 +104,17 @@ class MomentumObserver:
 
     def update(self, t: float, q: np.ndarray, v: np.ndarray, tau_full: np.ndarray) -> np.ndarray:
         """Feed sample k (q_k, v_k and the torque applied from k on); returns r_k."""
+        rot = _quat_xyzw_to_matrix(q[3:7])
         if self._q is None:
             self._q, self._v, self._tau, self._t = q.copy(), v.copy(), tau_full.copy(), t
+            self._rot = rot
             self.samples = 1
             return self.r
         dt = self.dt
         if self._t is not None and t > self._t:
             dt = t - self._t
-        a = velocity_change(self._q, self._v, q, v, dt)
+        a = velocity_change(self._q, self._v, q, v, dt, self._rot, rot)
+        self._rot = rot
         ma_plus_n = pin.rnea(self.model, self.data, self._q, self._v, a)
         tau_ext_raw = ma_plus_n - self._tau
         k_dt = min(self.gain * dt, 1.0)

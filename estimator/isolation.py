@@ -112,6 +112,10 @@ class Isolator:
                 )
             )
         self.known_segments = {seg[c.link]: c for c in self.known}
+        self.known_points = {
+            c.link: (c.joint, robot.link_placement_joint(c.link).act(c.point_link))
+            for c in self.known
+        }
 
     # ------------------------------------------------------------------ kinematics
     def update_kinematics(self, q: np.ndarray) -> None:
@@ -533,24 +537,27 @@ class Isolator:
         self, sensor_name: str, wrench_sensor_world: np.ndarray, sensor_origin: np.ndarray
     ) -> ContactEstimate:
         """Contact of one sensor segment from its external wrench (moment about the sensor)."""
-        w0 = np.r_[
-            wrench_sensor_world[:3],
-            wrench_sensor_world[3:] + _cross3(sensor_origin, wrench_sensor_world[:3]),
-        ]
-        sensor = self.robot.sensor(sensor_name)
         known = self.known_segments.get(sensor_name)
         if known is not None:
-            p = self.link_point_world(known.link, known.point_link)
+            # a known end effector: the wrench about its contact point, no isolation needed
+            jid, point_joint = self.known_points[known.link]
+            p = self.data.oMi[jid].act(point_joint)
+            f = wrench_sensor_world[:3]
+            w_p = wrench_sensor_world.copy()
+            w_p[3:] += _cross3(sensor_origin - p, f)
             return ContactEstimate(
                 link=known.link,
                 point_world=p,
-                wrench_world=_about(w0, p),
+                wrench_world=w_p,
                 method="ft",
                 kind="end_effector",
                 isolated=True,
                 segment=sensor_name,
                 body_joint=known.joint,
             )
+        sensor = self.robot.sensor(sensor_name)
+        w0 = wrench_sensor_world.copy()
+        w0[3:] += _cross3(sensor_origin, wrench_sensor_world[:3])
         point, piece, x0, d, pure = self.isolate_line(w0, self.segment_pieces.get(sensor_name, []))
         if point is None:
             return ContactEstimate(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -228,6 +230,7 @@ class Estimator:
         self._prev: Measurement | None = None
         self._lag_state = None
         self._lag_prev = None
+        self._tau_full = np.zeros(robot.nv)
 
     def reset(self) -> None:
         """Restart the observer (e.g. after the robot was repositioned)."""
@@ -264,21 +267,16 @@ class Estimator:
         tau = _as_vector("tau", m.tau, robot.nj)
         ft = _as_ft(robot, m.ft)
         t = float(m.t)
-        finite = (
-            np.isfinite(t)
-            and np.all(np.isfinite(q))
-            and np.all(np.isfinite(v))
-            and np.all(np.isfinite(tau))
-            and (ft is None or np.all(np.isfinite(ft)))
-            and abs(np.linalg.norm(q[3:7]) - 1.0) < 1e-3
-        )
-        if not finite:
+        total = float(q.sum() + v.sum() + tau.sum()) + (0.0 if ft is None else float(ft.sum()))
+        quat = q[3:7]
+        if not (math.isfinite(t) and math.isfinite(total) and abs(quat @ quat - 1.0) < 2e-3):
             return Estimate(
                 t=t,
                 valid=False,
                 message="non-finite or non-normalised measurement; sample skipped",
             )
-        tau_full = np.r_[np.zeros(6), tau]
+        tau_full = self._tau_full
+        tau_full[6:] = tau
         r = self.observer.update(t, q, v, tau_full).copy()
         if self.config.acceleration == "observer":
             qdd = pin.aba(self._model, self._aba_data, q, v, tau_full + r)

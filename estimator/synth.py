@@ -108,11 +108,21 @@ def ideal_filter(x: np.ndarray, gain: float, dt: float) -> np.ndarray:
     return r
 
 
-def static_standing(robot: RobotModel, q: np.ndarray | None = None, gravity=(0.0, 0.0, -9.81)):
-    """A robot standing still on its feet: (q, tau (nj,), feet wrenches, F/T readings (S, 6)).
+def static_standing(
+    robot: RobotModel,
+    q: np.ndarray | None = None,
+    contacts=(),
+    gravity=(0.0, 0.0, -9.81),
+):
+    """A robot standing still on its feet, optionally touched: (q, tau, feet wrenches, F/T).
 
-    The ground reaction on the two feet is the minimum-norm pair of wrenches at the soles that
-    balances gravity on the base coordinates; the joint torques hold the rest.
+    Args:
+        contacts: extra ``SampledContact`` wrenches acting on the robot (pushes, hand contacts).
+
+    Returns:
+        q (nq,), tau (nj,) joint torques holding the posture, feet wrenches (2, 6) about the
+        world origin, readings (S, 6). The ground reaction on the two feet is the minimum-norm
+        pair of sole wrenches that balances gravity and the contacts on the base coordinates.
     """
     from .dynamics import LoadCompensator
 
@@ -122,25 +132,29 @@ def static_standing(robot: RobotModel, q: np.ndarray | None = None, gravity=(0.0
     q = robot.standing_configuration() if q is None else np.asarray(q, dtype=float)
     g = pin.computeGeneralizedGravity(model, data, q)
     pin.computeJointJacobians(model, data, q)
+    tau_contacts = np.zeros(model.nv)
+    for c in contacts:
+        jac = pin.getJointJacobian(model, data, c.joint_id, pin.ReferenceFrame.WORLD)
+        tau_contacts += jac.T @ c.wrench_origin
     feet = [(link, p) for link, p in robot.end_effectors][:2]
-    jacs = []
-    points = []
-    for link, p in feet:
-        jid = robot.link_joint_id(link)
-        jacs.append(pin.getJointJacobian(model, data, jid, pin.ReferenceFrame.WORLD))
-        m = data.oMi[jid] * robot.link_placement_joint(link)
-        points.append(m.act(p))
-    jc = np.vstack(jacs)  # (12, nv) world-origin wrenches
-    lam = np.linalg.lstsq(jc[:, :6].T, g[:6], rcond=None)[0]
-    tau = g[6:] - jc[:, 6:].T @ lam
+    jc = np.vstack(
+        [
+            pin.getJointJacobian(model, data, robot.link_joint_id(link), pin.ReferenceFrame.WORLD)
+            for link, _ in feet
+        ]
+    )
+    lam = np.linalg.lstsq(jc[:, :6].T, g[:6] - tau_contacts[:6], rcond=None)[0]
+    tau = g[6:] - jc[:, 6:].T @ lam - tau_contacts[6:]
     wrenches = lam.reshape(2, 6)
     readings = np.zeros((len(robot.sensors), 6))
     if robot.sensors:
         comp = LoadCompensator(robot, gravity=gravity)
         ext = np.zeros((len(robot.sensors), 6))
+        loads = [(link, w) for (link, _), w in zip(feet, wrenches, strict=True)]
+        loads += [(c.link, c.wrench_origin) for c in contacts]
         for s in robot.sensors:
             mj = data.oMi[s.joint_id]
-            for (link, _), w in zip(feet, wrenches, strict=True):
+            for link, w in loads:
                 if link in s.links:
                     ext[s.index] += mj.actInv(pin.Force(w)).vector
         zero = np.zeros(robot.nv)

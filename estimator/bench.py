@@ -1,0 +1,177 @@
+"""Speed of the estimator, measured against the raw Pinocchio kernels it needs.
+
+    python -m estimator.bench --robot talos [--json PATH] [--samples N]
+
+Prints median and p99 microseconds per call for the observer, load compensation, detection,
+one full 1 kHz tick without contact (standing still: only the ground under the feet), with one
+push, with four end-effector contacts plus one push, and the floor of raw Pinocchio kernels a
+tick needs (crba + rnea + computeJointJacobians), with the ratio tick / floor. All figures come
+from one run on this machine, so compare the ratios rather than absolute numbers across machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from .dynamics import LoadCompensator, MomentumObserver
+from .errors import EstimatorError
+from .model import load_robot
+from .pipeline import Estimator
+from .sampling import SurfaceSampler
+from .synth import static_standing
+from .types import EstimatorConfig, Measurement
+
+
+def _time(fn, samples: int, warmup: int = 50) -> dict:
+    for _ in range(warmup):
+        fn()
+    out = np.empty(samples)
+    clock = time.perf_counter
+    for i in range(samples):
+        t0 = clock()
+        fn()
+        out[i] = clock() - t0
+    return {
+        "median_us": float(np.median(out) * 1e6),
+        "p99_us": float(np.percentile(out, 99) * 1e6),
+    }
+
+
+def _stream(est: Estimator, q, tau, ft):
+    """A callable that feeds the same standing sample with advancing time."""
+    v = np.zeros(len(est.robot.model.lowerPositionLimit) - 1)
+    v = np.zeros(est.robot.nv)
+    state = {"k": 0}
+    m = Measurement(t=0.0, q=q, v=v, tau=tau, ft=ft)
+
+    def tick():
+        state["k"] += 1
+        m.t = state["k"] * est.config.dt
+        return est.step(m)
+
+    return tick
+
+
+def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> dict:
+    """Measure every figure; returns the JSON dict."""
+    robot = load_robot(robot_name, sensors="paper")
+    feet = tuple(link for link, _ in robot.end_effectors[:2])
+    hands = tuple(link for link, _ in robot.end_effectors[2:])
+    rng = np.random.default_rng(seed)
+    q0 = robot.standing_configuration()
+    sampler = SurfaceSampler(robot)
+    sampler.set_configuration(q0)
+    ee = {link for link in feet + hands}
+    arm = next(link for link in robot.link_names if "arm" in link or "shoulder" in link)
+    arm_links = {p.link for p in robot.collision.pieces if p.link == arm} or None
+    push = sampler.sample(rng, links=arm_links, force_range=(40.0, 40.0))
+    hand_contacts = [
+        sampler.end_effector_contact(rng, link, p, scale=(10.0, 20.0))
+        for link, p in robot.end_effectors[2:]
+    ]
+    results: dict = {"robot": robot_name, "samples": samples}
+
+    cfg = EstimatorConfig(known_contacts=feet)
+    q, tau, _, ft = static_standing(robot, q0)
+    est = Estimator(robot, cfg)
+    tick = _stream(est, q, tau, ft)
+    for _ in range(100):
+        e = tick()
+    results["tick_no_contact"] = _time(tick, samples)
+    results["tick_no_contact"]["contacts"] = [c.kind for c in e.contacts]
+
+    q1, tau1, _, ft1 = static_standing(robot, q0, contacts=[push])
+    est1 = Estimator(robot, cfg)
+    tick1 = _stream(est1, q1, tau1, ft1)
+    for _ in range(100):
+        e1 = tick1()
+    results["tick_one_contact"] = _time(tick1, samples)
+    results["tick_one_contact"]["contacts"] = [c.link for c in e1.contacts]
+
+    cfg_m = EstimatorConfig(known_contacts=feet + hands)
+    q2, tau2, _, ft2 = static_standing(robot, q0, contacts=[*hand_contacts, push])
+    est2 = Estimator(robot, cfg_m)
+    tick2 = _stream(est2, q2, tau2, ft2)
+    for _ in range(100):
+        e2 = tick2()
+    results["tick_manip"] = _time(tick2, samples)
+    results["tick_manip"]["contacts"] = [c.link for c in e2.contacts]
+
+    obs = MomentumObserver(robot, 500.0, 1e-3)
+    tau_full = np.concatenate((np.zeros(6), tau))
+    v0 = np.zeros(robot.nv)
+    k = {"i": 0}
+
+    def observe():
+        k["i"] += 1
+        obs.update(k["i"] * 1e-3, q, v0, tau_full)
+
+    results["observer"] = _time(observe, samples)
+    comp = LoadCompensator(robot)
+    results["compensation"] = _time(lambda: comp.external_subtree_joint(q, v0, v0, ft), samples)
+    iso = est._analyser.iso
+    seg = np.zeros((len(robot.sensors), 6))
+    joints = list(range(2, robot.model.njoints))
+    fthr, mthr = cfg.sensor_force_threshold, cfg.sensor_moment_threshold
+
+    def detect():
+        iso.active_joints(tau_full, joints)
+        iso.base_active(tau_full)
+        f, m = seg[:, :3], seg[:, 3:]
+        return (np.sqrt((f * f).sum(1)) > fthr) | (np.sqrt((m * m).sum(1)) > mthr)
+
+    results["detection"] = _time(detect, samples)
+    model, data = robot.model, robot.model.createData()
+
+    def floor():
+        pin.crba(model, data, q)
+        pin.rnea(model, data, q, v0, v0)
+        pin.computeJointJacobians(model, data, q)
+
+    results["floor"] = _time(floor, samples)
+    fl = results["floor"]["median_us"]
+    for key in ("tick_no_contact", "tick_one_contact", "tick_manip"):
+        results[key]["ratio_to_floor"] = results[key]["median_us"] / fl
+    return results
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m estimator.bench", description=__doc__)
+    parser.add_argument("--robot", default="talos")
+    parser.add_argument("--json", default=None, help="write the figures to this JSON file")
+    parser.add_argument("--samples", type=int, default=3000)
+    args = parser.parse_args(argv)
+    try:
+        res = run_bench(args.robot, samples=args.samples)
+    except EstimatorError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"robot {args.robot}, {args.samples} samples per figure (microseconds per call)")
+    print(f"{'figure':<18}{'median':>10}{'p99':>10}{'x floor':>9}  notes")
+    for key in (
+        "observer",
+        "compensation",
+        "detection",
+        "tick_no_contact",
+        "tick_one_contact",
+        "tick_manip",
+        "floor",
+    ):
+        r = res[key]
+        ratio = f"{r['ratio_to_floor']:.1f}" if "ratio_to_floor" in r else ""
+        note = ", ".join(r.get("contacts", []))
+        print(f"{key:<18}{r['median_us']:>10.1f}{r['p99_us']:>10.1f}{ratio:>9}  {note}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
