@@ -43,16 +43,48 @@ class BackendConfig:
     noise_scale: float = 0.0
     dt: float = 1e-3
     seed: int = 0
+    scenario: str | None = None
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TrueContactView:
-    """A true contact for drawing: link, point_world (3,) [m], force_world (3,) [N], kind."""
+    """A true contact for drawing: link, point_world (3,) [m], force_world (3,) [N], kind, source.
+
+    kind: "push" | "floor" | "table" | "impactor"; source: push name ("push<id>" for unnamed
+    pushes) or the environment geom name.
+    """
 
     link: str
     point_world: np.ndarray
     force_world: np.ndarray
     kind: str
+    source: str = ""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EnvBody:
+    """An environment object for drawing: kind "table" (box) or "impactor" (sphere).
+
+    pose_world: (4, 4) [m]; size: box full extents (3,) or (radius,) [m].
+    """
+
+    kind: str
+    name: str
+    pose_world: np.ndarray
+    size: tuple[float, ...]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class StartedPush:
+    """A scripted (scenario) push the backend just started: id, name, link, point, force, times."""
+
+    pid: int
+    name: str
+    link: str
+    point_world: np.ndarray
+    force_world: np.ndarray
+    t_start: float
+    t_end: float | None
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -78,6 +110,11 @@ _URDFS = {
     "talos": "example-robot-data/robots/talos_data/robots/talos_reduced.urdf",
     "g1": "example-robot-data/robots/g1_description/urdf/g1_29dof_rev_1_0.urdf",
 }
+
+
+def _quat_wxyz_matrix(q) -> np.ndarray:
+    w, x, y, z = (float(v) for v in q)
+    return pin.Quaternion(w, x, y, z).toRotationMatrix()
 
 
 class _StandInRobot:
@@ -151,11 +188,18 @@ class StandInBackend:
                 point_world=np.asarray(c.point_world),
                 force_world=np.asarray(c.force_world),
                 kind="push",
+                source=f"push{pid}",
             )
-            for c, _ in self._pushes.values()
+            for pid, (c, _) in self._pushes.items()
         ]
 
     def sensors(self) -> list[SensorView]:
+        return []
+
+    def environment(self) -> list[EnvBody]:
+        return []
+
+    def take_started_pushes(self) -> list[StartedPush]:
         return []
 
     def status_note(self) -> str:
@@ -164,6 +208,15 @@ class StandInBackend:
 
 # Sensor noise at noise_scale = 1 (std per channel): a UI preset, not a sensor model.
 NOISE_STD_AT_SCALE_1 = {"q": 1e-4, "v": 2e-3, "tau": 0.05, "ft": 0.3}
+
+
+def load_scenario(path: str):
+    """scenes' validated Scenario for a TOML file."""
+    try:
+        from scenes import load_scenario as load
+    except ImportError:
+        from scenes.scenario import load_scenario as load
+    return load(path)
 
 
 def _scenes_api():
@@ -213,25 +266,40 @@ class SimBackend:
 
     is_stand_in = False
 
-    def __init__(self, config: BackendConfig, sim_overrides: dict | None = None):
+    def __init__(self, config: BackendConfig):
         import estimator
 
         Simulation, SimConfig, self._Push, NoiseConfig, ChannelNoise = _scenes_api()
+        self.scenario = None
+        self._est_overrides: dict = {}
+        if config.scenario:
+            sc = load_scenario(config.scenario)
+            self.scenario = sc
+            sim_cfg = sc.sim
+            self._est_overrides = dict(sc.estimator)
+            config = dataclasses.replace(
+                config,
+                robot=str(sim_cfg.robot),
+                mode=sim_cfg.mode,
+                sensors=sim_cfg.sensors if isinstance(sim_cfg.sensors, str) else "custom",
+                dt=sim_cfg.dt,
+                observer_gain=float(sc.estimator.get("observer_gain", config.observer_gain)),
+            )
+        else:
+            k = config.noise_scale
+            noise = NoiseConfig(
+                **{c: ChannelNoise(std=k * std) for c, std in NOISE_STD_AT_SCALE_1.items()}
+            )
+            sim_cfg = SimConfig(
+                robot=config.robot,
+                mode=config.mode,
+                sensors=config.sensors,
+                dt=config.dt,
+                seed=config.seed,
+                noise=noise,
+            )
         self.config = config
-        k = config.noise_scale
-        noise = NoiseConfig(
-            **{c: ChannelNoise(std=k * std) for c, std in NOISE_STD_AT_SCALE_1.items()}
-        )
-        kwargs = dict(
-            robot=config.robot,
-            mode=config.mode,
-            sensors=config.sensors,
-            dt=config.dt,
-            seed=config.seed,
-            noise=noise,
-        )
-        kwargs.update(sim_overrides or {})
-        self.sim = Simulation(SimConfig(**kwargs))
+        self.sim = Simulation(sim_cfg)
         self.robot = self.sim.robot
         self._has_estimator = hasattr(estimator, "Estimator")
         self.estimator = None
@@ -239,13 +307,44 @@ class SimBackend:
         self.dt = config.dt
         self.estimate: Any = None
         self._push_ids: set[int] = set()
+        self._pending: list = []
+        self._started: list[StartedPush] = []
+        self._restart_script()
         self.step()  # one tick so that measurement() and truth() exist before drawing
+
+    def _restart_script(self) -> None:
+        self._pending = sorted(self.scenario.pushes, key=lambda p: p.start) if self.scenario else []
+        self._started = []
+
+    def _push_from_event(self, pe):
+        """A scenes Push for a scenario PushEvent (point found on the surface now)."""
+        common = dict(
+            link=pe.link,
+            force_world=tuple(pe.force),
+            profile=pe.profile,
+            start=pe.start,
+            duration=pe.duration,
+            rise=pe.rise,
+            frame=pe.frame,
+            name=pe.name,
+        )
+        if pe.point_link is not None:
+            return self._Push(point_link=tuple(pe.point_link), **common)
+        direction = np.asarray(pe.force, dtype=float)
+        if pe.frame == "link":
+            R = np.asarray(self.sim.link_poses_world()[pe.link][1])
+            direction = _quat_wxyz_matrix(R) @ direction
+        point = self.sim.surface_point(pe.link, direction, pe.offset_world)
+        return self._Push(point_world=tuple(float(x) for x in point), **common)
 
     def _new_estimator(self) -> None:
         if self._has_estimator:
             import estimator
 
-            self.estimator = estimator.Estimator(self.robot, estimator_config(self.config))
+            cfg = estimator_config(self.config)
+            if self._est_overrides:
+                cfg = dataclasses.replace(cfg, **self._est_overrides)
+            self.estimator = estimator.Estimator(self.robot, cfg)
 
     @property
     def time(self) -> float:
@@ -256,6 +355,22 @@ class SimBackend:
         return bool(self.sim.fallen)
 
     def step(self) -> None:
+        while self._pending and self._pending[0].start <= self.sim.time + 1e-9:
+            pe = self._pending.pop(0)
+            push = self._push_from_event(pe)
+            pid = self.sim.add_push(push)
+            ap = self.sim.pushes[pid]
+            self._started.append(
+                StartedPush(
+                    pid=pid,
+                    name=pe.name,
+                    link=pe.link,
+                    point_world=np.asarray(push.point_world or (np.nan,) * 3, float),
+                    force_world=np.asarray(pe.force, float),
+                    t_start=float(ap.start),
+                    t_end=float(ap.end()),
+                )
+            )
         self.sim.step()
         if self.estimator is not None:
             self.estimate = self.estimator.step(self.sim.measurement())
@@ -291,7 +406,28 @@ class SimBackend:
         self._push_ids.clear()
         self._new_estimator()
         self.estimate = None
+        self._restart_script()
         self.step()
+
+    def take_started_pushes(self) -> list[StartedPush]:
+        out, self._started = self._started, []
+        return out
+
+    def environment(self) -> list[EnvBody]:
+        out = []
+        for i, tab in enumerate(getattr(self.sim, "tables", ()) or ()):
+            pose = np.eye(4)
+            pose[:3, 3] = tab.center
+            out.append(EnvBody(kind="table", name=f"table_{i}", pose_world=pose, size=tab.size))
+        built = self.sim.built
+        for i, adr in enumerate(getattr(built, "impactor_qadr", ()) or ()):
+            pose = np.eye(4)
+            pose[:3, 3] = self.sim.data.qpos[adr : adr + 3]
+            radius = self.sim.config.impacts[i].radius if i < len(self.sim.config.impacts) else 0.05
+            out.append(
+                EnvBody(kind="impactor", name=f"impactor_{i}", pose_world=pose, size=(radius,))
+            )
+        return out
 
     def ray_cast(self, origin, direction):
         return self.sim.ray_cast(np.asarray(origin, float), np.asarray(direction, float))
@@ -307,6 +443,7 @@ class SimBackend:
                 point_world=np.asarray(c.point_world, float),
                 force_world=np.asarray(c.wrench_world, float)[:3],
                 kind=c.kind,
+                source=str(getattr(c, "source", "")),
             )
             for c in truth.contacts
         ]

@@ -88,6 +88,8 @@ class App:
         self.config = config or BackendConfig()
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.gui.configure_theme(control_width="large", dark_mode=False)
+        self.server.initial_camera.position = (2.3, 1.5, 1.5)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.85)
         self.view = SceneView(self.server)
         # The simulation runs in its own process by default (see SimProcess); in_process keeps
         # it as a thread of this process (same interface).
@@ -144,8 +146,7 @@ class App:
 
     # ---- callbacks (enqueue only) ---------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        client.camera.position = (2.3, 1.5, 1.5)
-        client.camera.look_at = (0.0, 0.0, 0.85)
+        pass  # every browser gets its own camera, starting from server.initial_camera
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         # A browser closing mid-drag ends its push (viser also sends a synthetic drag end).
@@ -257,11 +258,11 @@ class App:
                 "truth": gui.add_checkbox("True contacts (orange)", True),
                 "estimate": gui.add_checkbox("Estimates (blue)", True),
                 "ft": gui.add_checkbox("F/T sensor wrenches (purple)", True),
-                "labels": gui.add_checkbox("3D labels", True),
+                "labels": gui.add_checkbox("3D labels", False),
             }
             lo, hi = LIMITS["force_scale_m_per_n"]
             self.g_fscale = gui.add_slider(
-                "Force scale [mm/N]", min=1e3 * lo, max=1e3 * hi, step=0.5, initial_value=4.0
+                "Force scale [mm/N]", min=1e3 * lo, max=1e3 * hi, step=0.5, initial_value=3.0
             )
             for h in list(self.g_layers.values()) + [self.g_fscale]:
                 h.on_update(lambda _: self._apply_layers())

@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
+import os
 import queue
 import threading
 import time
@@ -122,6 +123,7 @@ class Frame:
         last_event: human-readable result of the last request (e.g. "push on arm_left_4_link").
         config: the backend configuration in use.
         robot_info: set on the first frame after a (re)build, else None.
+        env: environment bodies (tables, impactors) for drawing.
     """
 
     seq: int
@@ -143,6 +145,7 @@ class Frame:
     last_event: str
     config: BackendConfig
     robot_info: RobotInfo | None = None
+    env: list = dataclasses.field(default_factory=list)
 
 
 class SimLoop:
@@ -187,7 +190,7 @@ class SimLoop:
         self._pin_data = None
         self._rtf_window: collections.deque = collections.deque(maxlen=64)
         self._cost_window: collections.deque = collections.deque(maxlen=64)
-        self._scenario_events: list[tuple[float, PushCommand]] = []
+        self._source_pid: dict[str, int] = {}
         self.stats = {"steps": 0, "frames": 0, "requests": 0}
 
     # ---- public, thread-safe -------------------------------------------------------------
@@ -232,12 +235,12 @@ class SimLoop:
     def _build(self, config: BackendConfig) -> None:
         backend = self._factory(config)
         self._backend = backend
-        self.config = config
+        self.config = getattr(backend, "config", config)
         self._generation += 1
         self._pushes.clear()
         self._drags.clear()
         self._detect_time.clear()
-        self._scenario_events.clear()
+        self._source_pid.clear()
         robot = backend.robot
         self._pin_data = robot.model.createData()
         self._pick_meshes = {}
@@ -308,10 +311,6 @@ class SimLoop:
 
     def _step_once(self) -> None:
         b = self._backend
-        t = b.time
-        while self._scenario_events and self._scenario_events[0][0] <= t + 1e-12:
-            _, cmd = self._scenario_events.pop(0)
-            self._add_push(cmd, origin="scenario", client_id=-1)
         try:
             b.step()
         except Exception:
@@ -320,6 +319,18 @@ class SimLoop:
             self._paused = True
             return
         self.stats["steps"] += 1
+        for sp in b.take_started_pushes():
+            self._pushes[sp.pid] = PushView(
+                pid=sp.pid,
+                link=sp.link,
+                point_world=sp.point_world,
+                force_world=sp.force_world,
+                origin="scenario",
+                client_id=-1,
+                t_start=sp.t_start,
+                t_end=sp.t_end,
+            )
+            self._source_pid[sp.name] = sp.pid
         t = b.time
         for pid, pv in list(self._pushes.items()):
             if pv.t_end is not None and t >= pv.t_end:
@@ -444,7 +455,6 @@ class SimLoop:
             self._pushes.clear()
             self._drags.clear()
             self._detect_time.clear()
-            self._scenario_events.clear()
             self._last_event = "pushes cleared"
         elif isinstance(req, rq.SetPaused):
             self._paused = bool(req.paused)
@@ -457,7 +467,6 @@ class SimLoop:
             self._pushes.clear()
             self._drags.clear()
             self._detect_time.clear()
-            self._scenario_events.clear()
             self._error = ""
             self._last_event = "reset"
             return True
@@ -479,6 +488,7 @@ class SimLoop:
                 observer_gain=clamp("observer_gain", req.observer_gain),
                 threshold_scale=clamp("threshold_scale", req.threshold_scale),
                 noise_scale=clamp("noise_scale", req.noise_scale),
+                scenario=None,
             )
             try:
                 self._build(cfg)
@@ -496,13 +506,13 @@ class SimLoop:
         return False
 
     def _load_scenario(self, path: str) -> None:
-        from app.scenario import scenario_plan
-
-        plan = scenario_plan(path)
-        cfg = dataclasses.replace(self.config, **plan.config_overrides)
-        self._build(cfg)
-        self._scenario_events = sorted(plan.pushes, key=lambda e: e[0])
-        self._last_event = f"scenario {plan.name} loaded"
+        try:
+            self._build(dataclasses.replace(self.config, scenario=str(path)))
+            self._error = ""
+            self._last_event = f"scenario {os.path.basename(path)} loaded"
+        except Exception as exc:
+            self._last_event = f"scenario {os.path.basename(path)} failed: {exc}"
+            log.exception("scenario failed")
 
     def _publish(self) -> None:
         b = self._backend
@@ -525,17 +535,34 @@ class SimLoop:
             truth = []
         est = b.estimate
         scores = []
-        for pid, pv in self._pushes.items():
-            scores.append(
-                score_push(
-                    b.robot,
-                    pv.link,
-                    pv.point_world,
-                    pv.force_world,
-                    est,
-                    self._detect_time.get(pid),
+        true_pushes = [c for c in truth if c.kind == "push"]
+        if true_pushes:
+            for c in true_pushes:
+                pid = self._source_pid.get(c.source)
+                if pid is None and c.source.startswith("push") and c.source[4:].isdigit():
+                    pid = int(c.source[4:])
+                scores.append(
+                    score_push(
+                        b.robot,
+                        c.link,
+                        c.point_world,
+                        c.force_world,
+                        est,
+                        self._detect_time.get(pid),
+                    )
                 )
-            )
+        else:
+            for pid, pv in self._pushes.items():
+                scores.append(
+                    score_push(
+                        b.robot,
+                        pv.link,
+                        pv.point_world,
+                        pv.force_world,
+                        est,
+                        self._detect_time.get(pid),
+                    )
+                )
         self._seq += 1
         frame = Frame(
             seq=self._seq,
@@ -557,6 +584,7 @@ class SimLoop:
             last_event=self._last_event,
             config=self.config,
             robot_info=self._robot_info if self._info_pending else None,
+            env=b.environment(),
         )
         self._info_pending = False
         if self._sink is not None:
@@ -565,6 +593,25 @@ class SimLoop:
             self._frame = frame
             self.stats["frames"] += 1
             self._cond.notify_all()
+
+
+def run_offline(config: BackendConfig, duration_s: float, fps: float, on_frame) -> SimLoop:
+    """Step simulation + estimator as fast as possible (no threads), calling on_frame(frame)
+    every 1/fps simulated seconds. Used to render exported demos."""
+    loop = SimLoop(config, realtime=False)
+    loop._build(loop.config)
+    loop._publish()
+    on_frame(loop._frame)
+    period = 1.0 / fps
+    next_t = loop._backend.time + period
+    end = loop._backend.time + duration_s
+    while loop._backend.time < end - 1e-9:
+        loop._step_once()
+        if loop._backend.time >= next_t - 1e-9:
+            next_t += period
+            loop._publish()
+            on_frame(loop._frame)
+    return loop
 
 
 def _child_main(config, publish_hz, req_q, conn) -> None:
@@ -692,4 +739,4 @@ class SimProcess:
         self._proc = None
 
 
-__all__ = ["Frame", "PushView", "RobotInfo", "SensorView", "SimLoop", "SimProcess"]
+__all__ = ["Frame", "PushView", "RobotInfo", "SensorView", "SimLoop", "SimProcess", "run_offline"]

@@ -22,6 +22,7 @@ FT_COLOR = (170, 50, 210)  # external wrench seen by each F/T sensor
 ROBOT_COLOR_SCALE = 1.0
 DETECTED_TINT = (110, 165, 255)
 COLLISION_COLOR = (60, 200, 90)
+MAX_ARROW_M = 0.6  # longest drawn force arrow [m]
 POSE_EPS = 2e-6  # pose change below which a node is not re-sent [m, rotation matrix entries]
 
 
@@ -34,8 +35,8 @@ class Layers:
     truth: bool = True
     estimate: bool = True
     ft: bool = True
-    labels: bool = True
-    force_scale_m_per_n: float = 0.004
+    labels: bool = False
+    force_scale_m_per_n: float = 0.003
 
 
 def wxyz_of(R: np.ndarray) -> np.ndarray:
@@ -45,12 +46,23 @@ def wxyz_of(R: np.ndarray) -> np.ndarray:
 
 
 def arrow_segments(points, forces, scale: float, *, head_at_point: bool) -> np.ndarray:
-    """(N, 2, 3) arrow start/end points for forces [N] at points [m], length = scale * |f|."""
+    """(N, 2, 3) arrow start/end points for forces [N] at points [m].
+
+    Length = scale * |f|, capped at MAX_ARROW_M. With head_at_point the arrow ends at the point
+    (a force pressing on the body there), unless its tail would lie below the floor (z < 0, e.g.
+    ground reactions on the soles): then it starts at the point.
+    """
     p = np.asarray(points, float).reshape(-1, 3)
     f = np.asarray(forces, float).reshape(-1, 3) * scale
-    if head_at_point:
-        return np.stack([p - f, p], axis=1)
-    return np.stack([p, p + f], axis=1)
+    n = np.linalg.norm(f, axis=1, keepdims=True)
+    f = np.where(n > MAX_ARROW_M, f * (MAX_ARROW_M / np.maximum(n, 1e-12)), f)
+    if not head_at_point:
+        return np.stack([p, p + f], axis=1)
+    tail = p - f
+    below = tail[:, 2] < 0.0
+    start = np.where(below[:, None], p, tail)
+    end = np.where(below[:, None], p + f, p)
+    return np.stack([start, end], axis=1)
 
 
 class SceneView:
@@ -65,6 +77,7 @@ class SceneView:
         self._tints: dict[str, tuple[int, int, int]] = {}
         self._overlays: dict[str, object] = {}
         self._labels: dict[str, viser.LabelHandle] = {}
+        self._env: dict[str, object] = {}
         self.layers = Layers()
         self._sent: dict[str, np.ndarray] = {}
         self.scene.add_grid("/floor", width=6.0, height=6.0, cell_size=0.25, position=(0, 0, 0))
@@ -86,6 +99,9 @@ class SceneView:
         self._base_colors.clear()
         self._tints.clear()
         self._sent.clear()
+        for h in self._env.values():
+            h.remove()
+        self._env.clear()
         for link, m in visual.items():
             h = self.scene.add_mesh_simple(
                 f"/robot/{link}",
@@ -182,6 +198,21 @@ class SceneView:
         handle.position = pose[:3, 3]
         handle.wxyz = wxyz_of(pose[:3, :3])
 
+    def _draw_env(self, bodies) -> None:
+        for b in bodies:
+            h = self._env.get(b.name)
+            if h is None:
+                if b.kind == "table":
+                    h = self.scene.add_box(
+                        f"/env/{b.name}", color=(150, 115, 80), dimensions=tuple(b.size)
+                    )
+                else:
+                    h = self.scene.add_icosphere(
+                        f"/env/{b.name}", radius=float(b.size[0]), color=(90, 90, 90)
+                    )
+                self._env[b.name] = h
+            self._set_pose("env:" + b.name, h, b.pose_world)
+
     def draw(self, frame) -> None:
         """Update every node from a simulation Frame (call from one thread only)."""
         lay = self.layers
@@ -215,6 +246,8 @@ class SceneView:
                 if h.visible != lay.collision:
                     h.visible = lay.collision
 
+            self._draw_env(frame.env)
+
             # Truth: pushes (arrow head at the point) and environment contacts (tail at point).
             tc = frame.true_contacts
             push_like = [c for c in tc if c.kind in ("push", "impactor")]
@@ -238,8 +271,8 @@ class SceneView:
                 ]
             )
             pts_t = np.array([c.point_world for c in push_like + env]).reshape(-1, 3)
-            self._overlay_arrows("truth/arrows", seg_t, TRUE_COLOR, 0.008)
-            self._overlay_points("truth/points", pts_t, TRUE_COLOR, 0.03)
+            self._overlay_arrows("truth/arrows", seg_t, TRUE_COLOR, 0.012)
+            self._overlay_points("truth/points", pts_t, TRUE_COLOR, 0.04)
 
             # Estimates: isolated contacts get a point and a force arrow; non-isolable ones only
             # tint their link and carry a label (never drawn as if the point were known).
@@ -251,8 +284,8 @@ class SceneView:
                 head_at_point=True,
             )
             pts_e = np.array([c.point_world for c in iso]).reshape(-1, 3)
-            self._overlay_arrows("estimate/arrows", seg_e, EST_COLOR, 0.011)
-            self._overlay_points("estimate/points", pts_e, EST_COLOR, 0.035)
+            self._overlay_arrows("estimate/arrows", seg_e, EST_COLOR, 0.007)
+            self._overlay_points("estimate/points", pts_e, EST_COLOR, 0.025)
 
             # F/T sensors: external force seen by each sensor, drawn at the sensor origin.
             ft = getattr(est, "sensor_wrench_ext_world", None) or {}
@@ -269,7 +302,7 @@ class SceneView:
             base = frame.link_poses_world.get(next(iter(frame.link_poses_world)))
             anchor = base[:3, 3] if base is not None else np.zeros(3)
             self._label("legend", legend_text(), anchor + np.array([0.0, 0.9, 0.9]))
-            self._label("status", status_text(frame), anchor + np.array([0.0, 0.9, 0.5]))
+            self._label("status", status_text(frame), anchor + np.array([0.0, 0.9, 0.55]))
             for i, c in enumerate(contacts[:4]):
                 pose = frame.link_poses_world.get(c.link)
                 pos = np.asarray(c.point_world) if getattr(c, "isolated", True) else None
@@ -282,7 +315,7 @@ class SceneView:
 
 def legend_text() -> str:
     return (
-        "orange: true contacts (point + force)\n"
+        "orange: true contacts (point + force; arrows capped at 0.6 m)\n"
         "blue: estimated contacts (point + force)\n"
         "purple: external force seen by each F/T sensor\n"
         "blue link: detected  |  yellow link: detected, not isolable"
@@ -298,10 +331,22 @@ def contact_label(c) -> str:
 
 
 def status_text(frame) -> str:
+    """Status for the 3D label (exported demos have no GUI panel)."""
     est = frame.estimate
     if est is None:
         det = "estimator: none"
     else:
         det = "collision detected" if getattr(est, "detected", False) else "no collision"
         det += f", rank deficit {getattr(est, 'rank_deficit', 0)}"
-    return f"t = {frame.t:6.2f} s   {det}"
+    lines = [f"t = {frame.t:5.2f} s   {det}"]
+    for s in frame.scores[:3]:
+        link = "right link" if s.link_ok else "wrong/no link"
+        pos = "" if s.position_error_mm is None else f", point error {s.position_error_mm:.0f} mm"
+        fe = "" if s.force_error_pct is None else f", force error {s.force_error_pct:.0f} %"
+        dd = (
+            ""
+            if s.detection_delay_ms is None
+            else f", detected after {s.detection_delay_ms:.0f} ms"
+        )
+        lines.append(f"push on {s.link_true}: {link}{pos}{fe}{dd}")
+    return "\n".join(lines)

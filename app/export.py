@@ -1,0 +1,80 @@
+"""Headless export: render a scenario into one self-contained HTML playback (opens from file://).
+
+`python -m app export SCENE.toml OUT.html` steps simulation + estimator as fast as it can, draws
+every 1/fps simulated seconds into a viser scene recorder and writes viser's standalone HTML
+(scene, overlays and 3D labels; GUI panels are not part of a recording).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+
+import viser
+
+from app.assets import LinkMesh, load_urdf_meshes
+from app.backend import BackendConfig, load_scenario
+from app.simloop import run_offline
+from app.view import SceneView
+
+CAMERA_POSITION = (2.3, 1.5, 1.5)
+CAMERA_LOOK_AT = (0.0, 0.0, 0.85)
+
+
+def export_scenario(
+    scene_path: str, out_path: str, *, fps: float = 30.0, tail_s: float = 0.0
+) -> tuple[str, str]:
+    """Render a scenario file into a standalone HTML demo.
+
+    Args:
+        scene_path: scenario TOML (scenes' schema).
+        out_path: output .html.
+        fps: frames per simulated second in the playback (played back in real time).
+        tail_s: extra simulated time after the scenario's duration [s].
+
+    Returns:
+        (absolute output path, short summary).
+    """
+    sc = load_scenario(scene_path)
+    t0 = time.perf_counter()
+    server = viser.ViserServer(host="127.0.0.1", port=random.randint(20000, 60000), verbose=False)
+    try:
+        server.scene.set_up_direction("+z")
+        server.initial_camera.position = CAMERA_POSITION
+        server.initial_camera.look_at = CAMERA_LOOK_AT
+        view = SceneView(server)
+        view.layers.labels = True
+        state: dict = {"rec": None, "frames": 0, "last": None}
+
+        def on_frame(frame) -> None:
+            if frame.robot_info is not None:
+                info = frame.robot_info
+                visual = load_urdf_meshes(info.urdf_path, tuple(info.package_dirs), "visual")
+                collision = {
+                    k: LinkMesh(link=k, vertices_link=v, faces=f, color=(60, 200, 90))
+                    for k, (v, f) in info.collision_meshes.items()
+                }
+                view.build_robot(visual, collision)
+            view.draw(frame)
+            if state["rec"] is None:
+                state["rec"] = server.get_scene_serializer()
+            else:
+                state["rec"].insert_sleep(1.0 / fps)
+            state["frames"] += 1
+            state["last"] = frame
+
+        run_offline(BackendConfig(scenario=str(scene_path)), sc.duration + tail_s, fps, on_frame)
+        html = state["rec"].as_html()
+    finally:
+        server.stop()
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
+    with open(out_path, "w", encoding="utf-8") as fh:
+        fh.write(html)
+    last = state["last"]
+    summary = (
+        f"{state['frames']} frames over {sc.duration + tail_s:.2f} s simulated, "
+        f"{len(html) / 1e6:.1f} MB, rendered in {time.perf_counter() - t0:.0f} s; "
+        f"robot fell: {bool(last.fallen) if last else '?'}"
+    )
+    return os.path.abspath(out_path), summary
