@@ -45,7 +45,6 @@ def _time(fn, samples: int, warmup: int = 50) -> dict:
 
 def _stream(est: Estimator, q, tau, ft):
     """A callable that feeds the same standing sample with advancing time."""
-    v = np.zeros(len(est.robot.model.lowerPositionLimit) - 1)
     v = np.zeros(est.robot.nv)
     state = {"k": 0}
     m = Measurement(t=0.0, q=q, v=v, tau=tau, ft=ft)
@@ -67,10 +66,9 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
     q0 = robot.standing_configuration()
     sampler = SurfaceSampler(robot)
     sampler.set_configuration(q0)
-    ee = {link for link in feet + hands}
-    arm = next(link for link in robot.link_names if "arm" in link or "shoulder" in link)
-    arm_links = {p.link for p in robot.collision.pieces if p.link == arm} or None
-    push = sampler.sample(rng, links=arm_links, force_range=(40.0, 40.0))
+    arm_chain = next(js for name, js in robot.chains.items() if "arm" in name or "shoulder" in name)
+    arm = robot.joint_first_link(arm_chain[min(3, len(arm_chain) - 1)])  # upper arm / elbow
+    push = sampler.sample(rng, links={arm}, force_range=(40.0, 40.0))
     hand_contacts = [
         sampler.end_effector_contact(rng, link, p, scale=(10.0, 20.0))
         for link, p in robot.end_effectors[2:]
