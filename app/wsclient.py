@@ -164,13 +164,14 @@ class ScriptedClient:
         with self._lock:
             return "\n".join(self.markdown.values())
 
-    def pose_rate_hz(self, name: str) -> float:
-        """Received position updates per second for one node (over the last <= 400)."""
+    def pose_rate_hz(self, name: str, window_s: float = 2.0) -> float:
+        """Position updates per second received for one node over the last window."""
         with self._lock:
             ts = list(self.position_times.get(name, ()))
-        if len(ts) < 2 or ts[-1] <= ts[0]:
+        recent = [t for t in ts if ts and t >= ts[-1] - window_s]
+        if len(recent) < 2 or recent[-1] <= recent[0]:
             return 0.0
-        return (len(ts) - 1) / (ts[-1] - ts[0])
+        return (len(recent) - 1) / (recent[-1] - recent[0])
 
     def scene_rate_hz(self, window_s: float = 3.0) -> float:
         """Websocket frames carrying scene updates received per second over the last window."""

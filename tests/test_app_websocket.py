@@ -82,12 +82,34 @@ def test_clicking_a_link_pushes_it_at_the_hit_point_and_an_estimate_for_it_appea
     assert f"est. {s.link_est}" in text
 
 
-def test_poses_stream_at_30_hz_or_more_and_the_page_shows_the_real_time_factor(app, client):
-    time.sleep(3.0)
-    assert app.stream_rate_hz() >= 30.0
-    assert client.scene_rate_hz() >= 30.0
+def test_poses_stream_at_30_hz_or_more_while_the_robot_moves_and_the_page_shows_the_rtf(
+    app, client
+):
+    from app import requests as rq
+    from app.interaction import PushCommand
+
+    # Keep the robot moving (a held push on the hand), then count what this client receives.
     f = app.sim.latest()
-    assert f.rtf > 0.0
+    hand = "arm_left_7_link"
+    p = f.link_poses_world[hand][:3, 3]
+    app.sim.submit(
+        rq.ApplyPush(
+            command=PushCommand(
+                link=hand,
+                point_world=tuple(p),
+                force_world=(0.0, 0.0, 30.0),
+                duration_s=None,
+                profile="step",
+            )
+        )
+    )
+    time.sleep(3.0)
+    server_hz = app.stream_rate_hz()
+    pose_hz = client.pose_rate_hz(f"/robot/{hand}")
+    app.sim.submit(rq.ClearPushes())
+    assert server_hz >= 30.0
+    assert pose_hz >= 30.0, f"client received {pose_hz:.1f} pose updates/s"
+    assert app.sim.latest().rtf > 0.0
     assert "RTF" in client.all_text()
 
 
