@@ -117,14 +117,6 @@ def _validate(arrays: Mapping[str, np.ndarray], where: str, robot: RobotModel | 
     for key in ("robot", "layout", "dt"):
         if key not in arrays:
             raise EstimatorError(f"{where}: missing key {key!r}; a log holds {list(LOG_KEYS)}")
-    robot_name = string_scalar(arrays, "robot", where)
-    layout = string_scalar(arrays, "layout", where)
-    if layout not in LAYOUTS:
-        raise unknown_name(f"layout in {where} 'layout'", layout, LAYOUTS)
-    dt_arr = require_array(arrays, "dt", where, ())
-    dt = float(dt_arr)
-    if not dt > 0:
-        raise EstimatorError(f"{where}: 'dt' must be a positive sample time [s], got {dt}")
     t = require_array(arrays, "t", where, ("N",))
     n = t.shape[0]
     if n < 1:
@@ -134,6 +126,14 @@ def _validate(arrays: Mapping[str, np.ndarray], where: str, robot: RobotModel | 
         raise EstimatorError(
             f"{where}: 't' must be strictly increasing; t[{k}] = {t[k]} >= t[{k + 1}] = {t[k + 1]}"
         )
+    robot_name = string_scalar(arrays, "robot", where)
+    layout = string_scalar(arrays, "layout", where)
+    if layout not in LAYOUTS:
+        raise unknown_name(f"layout in {where} 'layout'", layout, LAYOUTS)
+    dt_arr = require_array(arrays, "dt", where, ())
+    dt = float(dt_arr)
+    if not dt > 0:
+        raise EstimatorError(f"{where}: 'dt' must be a positive sample time [s], got {dt}")
     if robot is not None:
         nq, nv, nj = robot.nq, robot.nv, robot.nj
         q = require_array(arrays, "q", where, (n, nq), finite=False)
@@ -335,15 +335,18 @@ def main(argv: list[str] | None = None) -> int:
         raise unknown_name("method (--method)", args.method, METHODS)
     if args.acceleration not in ACCELERATION_SOURCES:
         raise unknown_name("acceleration (--acceleration)", args.acceleration, ACCELERATION_SOURCES)
-    raw = load_log(args.log)
-    robot_name = args.robot or raw.robot
-    if args.robot and raw.robot and args.robot.lower() != raw.robot.lower():
+    arrays = read_npz(args.log)
+    for key in ("robot", "layout"):
+        if key not in arrays:
+            raise EstimatorError(f"{args.log}: missing key {key!r}; a log holds {list(LOG_KEYS)}")
+    log_robot = string_scalar(arrays, "robot", args.log)
+    if args.robot and args.robot.lower() != log_robot.lower():
         raise EstimatorError(
-            f"{args.log}: the log was recorded for robot {raw.robot!r}, not {args.robot!r}"
+            f"{args.log}: the log was recorded for robot {log_robot!r}, not {args.robot!r}"
         )
-    layout = args.layout or raw.layout
-    robot = load_robot_checked(robot_name, layout)
-    log = load_log(args.log, robot)
+    layout = args.layout or string_scalar(arrays, "layout", args.log)
+    robot = load_robot_checked(args.robot or log_robot, layout)
+    log = _validate(arrays, args.log, robot)
     known = tuple(x for x in args.known_contacts.split(",") if x)
     for link in known:
         if not robot.has_link(link):
