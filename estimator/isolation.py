@@ -137,6 +137,17 @@ class Isolator:
             j = int(self.parents[j])
         return mask
 
+    def segment_internal(self, sensor_name, tau_ext, children) -> tuple[np.ndarray, set[int]]:
+        """Internal joint torques of a segment minus the subtrees beyond it, and the active set."""
+        joints = self.segment_joints[sensor_name]
+        idx = self.segment_rows_internal[sensor_name]
+        internal = tau_ext[idx].copy()
+        for joint, w in children:
+            internal -= self.jacobian_world(joint)[:, idx].T @ w
+        over = np.abs(internal) > self.row_threshold[idx]
+        active = {j for j, on in zip(joints, over, strict=True) if on}
+        return internal, active
+
     def segment_consistent(self, sensor_name, body_joint, w_seg_origin, tau_ext, children):
         """Whether one contact on ``body_joint`` explains the joint torques inside the segment."""
         joints = self.segment_joints[sensor_name]
@@ -341,8 +352,15 @@ class Isolator:
                 )
                 contacts.append(self._unisolated(c, wk, method, segment_of))
                 continue
-            pieces = self.pieces_following(c.joint, active, {x.joint for x in cands}, allowed_links)
-            point, piece, x0, d, pure = self.isolate_line(wk, pieces)
+            following = self.pieces_following(
+                c.joint, active, {x.joint for x in cands}, allowed_links
+            )
+            own = [i for i in following if self.pieces[i].joint_id == c.joint]
+            point, piece, x0, d, pure = self.isolate_line(wk, own)
+            if point is None:  # correction along the following links
+                point, piece, x0, d, pure = self.isolate_line(
+                    wk, [i for i in following if self.pieces[i].joint_id != c.joint]
+                )
             if point is None:
                 ambiguous = True
                 messages.append(
@@ -534,9 +552,20 @@ class Isolator:
         )
 
     def ft_segment_contact(
-        self, sensor_name: str, wrench_sensor_world: np.ndarray, sensor_origin: np.ndarray
+        self,
+        sensor_name: str,
+        wrench_sensor_world: np.ndarray,
+        sensor_origin: np.ndarray,
+        body_hint: int | None = None,
+        active: set[int] = frozenset(),
     ) -> ContactEstimate:
-        """Contact of one sensor segment from its external wrench (moment about the sensor)."""
+        """Contact of one sensor segment from its external wrench (moment about the sensor).
+
+        With ``body_hint`` (the body of the last joint over threshold inside the segment) the
+        line of action is intersected with that body first, then with the bodies following it
+        whose joints stayed below threshold, and last with the whole segment (smallest lambda).
+        Without a hint the whole segment is searched.
+        """
         known = self.known_segments.get(sensor_name)
         if known is not None:
             # a known end effector: the wrench about its contact point, no isolation needed
@@ -558,7 +587,19 @@ class Isolator:
         sensor = self.robot.sensor(sensor_name)
         w0 = wrench_sensor_world.copy()
         w0[3:] += _cross3(sensor_origin, wrench_sensor_world[:3])
-        point, piece, x0, d, pure = self.isolate_line(w0, self.segment_pieces.get(sensor_name, []))
+        allowed = self.segment_links[sensor_name]
+        point = None
+        if body_hint is not None:
+            following = self.pieces_following(body_hint, set(active), set(), allowed)
+            own = [i for i in following if self.pieces[i].joint_id == body_hint]
+            point, piece, x0, d, pure = self.isolate_line(w0, own)
+            if point is None:
+                rest = [i for i in following if self.pieces[i].joint_id != body_hint]
+                point, piece, x0, d, pure = self.isolate_line(w0, rest)
+        if point is None:
+            point, piece, x0, d, pure = self.isolate_line(
+                w0, self.segment_pieces.get(sensor_name, [])
+            )
         if point is None:
             return ContactEstimate(
                 link=sensor.link,

@@ -116,13 +116,22 @@ class _Analyser:
             for i in np.flatnonzero(on_all):
                 s = robot.sensors[i]
                 sensed.add(s.name)
-                single = iso.ft_segment_contact(s.name, seg_local[i], origins[i])
                 if cfg.method == "ft" or s.name in iso.known_segments:
-                    contacts.append(single)
+                    contacts.append(iso.ft_segment_contact(s.name, seg_local[i], origins[i]))
                     continue
                 children = [(robot.sensors[c].joint_id, w_d_lag[c]) for c in self.children[i]]
-                if single.isolated and iso.segment_consistent(
-                    s.name, single.body_joint, w_seg_lag[i], tau_ext, children
+                _, inner_active = iso.segment_internal(s.name, tau_ext, children)
+                leaves = iso.leaves(inner_active)
+                hint = leaves[0] if len(leaves) == 1 else (s.joint_id if not leaves else None)
+                single = iso.ft_segment_contact(
+                    s.name, seg_local[i], origins[i], body_hint=hint, active=inner_active
+                )
+                if (
+                    len(leaves) <= 1
+                    and single.isolated
+                    and iso.segment_consistent(
+                        s.name, single.body_joint, w_seg_lag[i], tau_ext, children
+                    )
                 ):
                     contacts.append(single)
                     continue
