@@ -26,6 +26,7 @@ GAIN_BOUND_HZ = 10.0
 BALANCE_FILTER = 0.01  # [s] low-pass of the measured CoP disturbance
 BALANCE_OMEGA = 25.0  # [rad/s] bandwidth of the pelvis shift
 BALANCE_LIMIT = 0.12  # [m] largest pelvis shift
+BALANCE_DEADBAND = 0.03  # [m] CoP disturbance ignored (a 20 N push at chest height)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -217,7 +218,10 @@ class StandingController:
         dist = cop - c0[:2] + (c0[2] / g) * acc
         a = self.dt / (BALANCE_FILTER + self.dt)
         self.disturbance += a * (dist - self.disturbance)
-        target = -self.disturbance
+        # dead band: at rest the estimate only carries modelling noise, which the shift would
+        # otherwise amplify into a sway
+        mag = np.abs(self.disturbance)
+        target = -np.sign(self.disturbance) * np.maximum(mag - BALANCE_DEADBAND, 0.0)
         n = float(np.linalg.norm(target))
         if n > BALANCE_LIMIT:
             target *= BALANCE_LIMIT / n

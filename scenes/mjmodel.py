@@ -169,6 +169,9 @@ def build_model(
     spec = mujoco.MjSpec.from_string(_urdf_text(robot.urdf_path))
     spec.option.timestep = dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    # a converged solver keeps qfrc_constraint consistent with the integrated acceleration
+    spec.option.tolerance = 1e-12
+    spec.option.ls_tolerance = 1e-6
     if mode == "floating":
         spec.option.gravity = [0.0, 0.0, 0.0]
     base = spec.worldbody.first_body()
@@ -283,6 +286,8 @@ def build_model(
     for i, imp in enumerate(impactors):
         b = spec.worldbody.add_body(name=f"impactor_{i}", pos=[0.0, 20.0 + 2 * i, 1.0])
         b.add_freejoint(name=f"impactor_{i}_free")
+        b.ipos = [0.0, 0.0, 0.0]
+        b.iquat = [1.0, 0.0, 0.0, 0.0]
         b.mass = imp.mass
         b.inertia = [0.4 * imp.mass * imp.radius**2] * 3
         b.explicitinertial = True

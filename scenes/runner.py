@@ -1,16 +1,20 @@
 """Run a scenario headless against the estimator and score it per event.
 
 Scores (per event, over the ticks where its true contact acts):
-    detect_delay_ms: first tick with an unexpected estimated contact (one not on a link that
-        stands on the floor) minus the event's first contact tick.
+    detect_delay_ms: first tick with an estimated contact in the true contact's segment (the
+        part between F/T sensors, "root" without one; contacts on links that stand on the floor
+        do not count) minus the event's first contact tick. An F/T segment can detect in the
+        very tick of the contact (the sensor reads it at once); the observer needs one tick more.
     link_est / link_accuracy: most frequent estimated link matched to the event, and the
         fraction of settled ticks whose matched contact is on the true rigid body.
     position_error_m / _p95_m: median / 95th percentile distance from the matched estimated
         point to the true point (force-weighted centroid of the event's contacts).
     force_error_rel: median |F_est - F_true| / |F_true| over the settled window.
     peak_force_error_rel: relative error of the largest |F| over the event.
-"Settled" means at least ``settle_window_ms`` after the event's first contact. Matching is greedy
-by distance, each estimated contact serving one event. A false alarm is a rising edge of
+"Settled" means at least ``settle_window_ms`` after the event's first contact and a true force
+of at least 20 % of the event's peak (the rise and fall of an impact are not scored). Matching is greedy
+by distance among the estimated contacts of the true contact's segment, each estimated contact
+serving one event (a tick without one counts as a wrong link). A false alarm is a rising edge of
 "unexpected contact estimated" while no event acts (nor within 50 ms after one).
 """
 
@@ -27,7 +31,9 @@ from .pushes import Push
 from .scenario import EVENT_TOLERANCE_KEYS, Scenario, load_scenario
 from .simulation import Simulation
 
-GRACE_S = 0.05
+GRACE_S = 0.05  # [s] after an event during which detections are not false alarms
+WARMUP_S = 0.05  # [s] the observer starts at zero while the feet already carry the robot
+WEAK_CONTACT = 0.2  # ticks below this fraction of the event's peak force are not scored
 
 
 class _EventLog:
@@ -36,6 +42,7 @@ class _EventLog:
         self.onset: float | None = None
         self.last: float | None = None
         self.detect: float | None = None
+        self.f_true: list[float] = []
         self.pos_err: list[float] = []
         self.force_err: list[float] = []
         self.link_ok: list[bool] = []
@@ -79,7 +86,10 @@ def run_scenario(
     robot = getattr(sc, "_robot", None)
     sim = Simulation(sc.sim, robot=robot)
     robot = sim.robot
-    cfg = EstimatorConfig(dt=sc.sim.dt, **{**sc.estimator, **(estimator_config or {})})
+    settings = {**sc.estimator, **(estimator_config or {})}
+    if sc.sim.mode == "floating":
+        settings.setdefault("gravity", (0.0, 0.0, 0.0))
+    cfg = EstimatorConfig(dt=sc.sim.dt, **settings)
     est = Estimator(robot, cfg)
     dt = sc.sim.dt
     kdt = cfg.observer_gain * dt
@@ -173,7 +183,7 @@ def run_scenario(
         alarm = bool(unexpected)
         if active:
             last_active = t
-        elif t - last_active > GRACE_S:
+        elif t - last_active > GRACE_S and t >= WARMUP_S:
             if alarm:
                 false_alarm_ticks += 1
                 if not alarm_prev:
@@ -185,7 +195,12 @@ def run_scenario(
         cands = [c for c in (e.contacts if e.valid else []) if np.all(np.isfinite(c.point_world))]
         pairs = []
         for name, (link, p, _) in active.items():
-            allowed = [c for c in cands if c.link not in floor_links or link in floor_links]
+            seg = robot.link_segment.get(link)
+            allowed = [
+                c
+                for c in cands
+                if c.segment == seg and (c.link not in floor_links or link in floor_links)
+            ]
             for c in allowed:
                 pairs.append((float(np.linalg.norm(c.point_world - p)), name, id(c), c))
         pairs.sort(key=lambda x: x[0])
@@ -206,15 +221,21 @@ def run_scenario(
             ev.true_link_counts[link] += 1
             fn = float(np.linalg.norm(f))
             ev.f_true_max = max(ev.f_true_max, fn)
-            if ev.detect is None and alarm:
-                ev.detect = t
+            if ev.detect is None:
+                seg = robot.link_segment.get(link)
+                if any(c.segment == seg for c in unexpected):
+                    ev.detect = t
             mt = match.get(name)
             if mt is not None:
                 ev.f_est_max = max(ev.f_est_max, float(np.linalg.norm(mt[1].wrench_world[:3])))
             if t < ev.onset + settle - 1e-9:
                 continue
+            ev.f_true.append(fn)
             if mt is None:
                 ev.link_ok.append(False)
+                ev.pos_err.append(math.nan)
+                ev.force_err.append(math.nan)
+                ev.links_est.append("")
                 continue
             dist, c = mt
             ev.pos_err.append(dist)
@@ -308,19 +329,23 @@ def _make_push(sim: Simulation, pe) -> Push:
 
 
 def _event_report(ev: _EventLog) -> dict:
-    pos = np.array(ev.pos_err)
-    fe = np.array(ev.force_err)
+    strong = np.array(ev.f_true) >= WEAK_CONTACT * ev.f_true_max
+    pos = np.array(ev.pos_err)[strong]
+    fe = np.array(ev.force_err)[strong]
+    ok = np.array(ev.link_ok, dtype=bool)[strong]
+    names = [n for n, keep in zip(ev.links_est, strong, strict=True) if keep and n]
+    pos, fe = pos[np.isfinite(pos)], fe[np.isfinite(fe)]
     link_true = ev.true_link_counts.most_common(1)[0][0] if ev.true_link_counts else ev.link
     return {
         "name": ev.name,
         "kind": ev.kind,
         "link_true": link_true,
-        "link_est": Counter(ev.links_est).most_common(1)[0][0] if ev.links_est else None,
+        "link_est": Counter(names).most_common(1)[0][0] if names else None,
         "onset_s": ev.onset,
         "detect_delay_ms": None
         if ev.detect is None or ev.onset is None
         else round((ev.detect - ev.onset) * 1e3, 6),
-        "link_accuracy": float(np.mean(ev.link_ok)) if ev.link_ok else None,
+        "link_accuracy": float(np.mean(ok)) if ok.size else None,
         "position_error_m": float(np.median(pos)) if pos.size else None,
         "position_error_p95_m": float(np.percentile(pos, 95)) if pos.size else None,
         "force_error_rel": float(np.median(fe)) if fe.size else None,
@@ -329,7 +354,7 @@ def _event_report(ev: _EventLog) -> dict:
         "peak_force_error_rel": abs(ev.f_est_max - ev.f_true_max) / ev.f_true_max
         if ev.f_true_max > 0
         else None,
-        "settled_ticks": len(ev.link_ok),
+        "settled_ticks": int(ok.size),
     }
 
 

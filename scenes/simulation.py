@@ -450,8 +450,6 @@ class Simulation:
                 )
             )
         if b.free:
-            tau_ext = None
-            self._truth = GroundTruth(t=t, contacts=tuple(contacts), tau_ext=np.zeros(0))
             tau_ext = self.true_tau_ext()
         else:
             f = self._qfrc_tmp
