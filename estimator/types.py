@@ -52,8 +52,11 @@ class EstimatorConfig:
         known_contacts: URDF links of end effectors expected to touch the world (feet soles,
             hands). On the joint-torque path each one whose chain is active is estimated as a
             full 6D wrench at its end-effector point instead of being isolated.
-        acceleration: "observer" (the paper: qdd_hat = M^-1 (tau - n + r) from the observer) or
-            "finite_difference" (the exact acceleration of the previous sample, one sample late).
+        acceleration: source of the acceleration used for F/T load compensation.
+            "finite_difference" (default): the velocity change over the last sample, exact for
+            explicit-Euler data; the estimate then refers to the previous sample (1 dt late).
+            "observer": the paper's qdd_hat = M^-1 (tau - n + r), current sample, but it inherits
+            the observer's lag (a fast push on a limb leaks into that limb's F/T compensation).
         max_contacts: cap on the number of contacts the joint-torque path hypothesises.
         max_pure_moment_lever: a pushing force has no moment about its own line of action; an
             estimated wrench whose moment along the force, divided by the force's magnitude,
@@ -70,7 +73,7 @@ class EstimatorConfig:
     sensor_moment_threshold: float = 0.5
     method: str = "auto"
     known_contacts: tuple[str, ...] = ()
-    acceleration: str = "observer"
+    acceleration: str = "finite_difference"
     max_contacts: int = 8
     max_pure_moment_lever: float = 0.02
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
