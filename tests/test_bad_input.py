@@ -63,7 +63,9 @@ def test_wrong_shapes_name_the_array_and_expected_shape(talos_paper):
 
 def test_non_finite_sample_is_invalid_and_observer_stays_usable(talos_paper):
     est = Estimator(talos_paper, EstimatorConfig(method="jt"))
-    for k in range(3):
+    first = est.step(_meas(talos_paper, t=0.0))
+    assert not first.valid and "first sample" in first.message  # finite difference needs two
+    for k in range(1, 3):
         assert est.step(_meas(talos_paper, t=k * 1e-3)).valid
     v_bad = np.zeros(talos_paper.nv)
     v_bad[10] = np.nan
