@@ -12,10 +12,11 @@ Scores (per event, over the ticks where its true contact acts):
     force_error_rel: median |F_est - F_true| / |F_true| over the settled window.
     peak_force_error_rel: relative error of the largest |F| over the event.
 "Settled" means at least ``settle_window_ms`` after the event's first contact and a true force
-of at least 20 % of the event's peak (the rise and fall of an impact are not scored). Matching is greedy
-by distance among the estimated contacts of the true contact's segment, each estimated contact
-serving one event (a tick without one counts as a wrong link). A false alarm is a rising edge of
-"unexpected contact estimated" while no event acts (nor within 50 ms after one).
+of at least 20 % of the event's peak (the rise and fall of an impact are not scored). Matching
+is greedy by distance among the estimated contacts of the true contact's segment, each
+estimated contact serving one event (a tick without one counts as a wrong link). A false alarm
+is a rising edge of "unexpected contact estimated" while no event acts (nor within 50 ms after
+one, nor in the first 50 ms while the observer converges).
 """
 
 from __future__ import annotations

@@ -1,0 +1,119 @@
+"""Every shipped scenario runs (short version); the runner scores and the CLI reports."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scenes.runner import run_scenario
+from scenes.scenario import load_scenario, shipped_scenarios
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = shipped_scenarios()
+EVENT_KEYS = {"link_true", "link_est", "detect_delay_ms", "position_error_m", "force_error_rel"}
+
+
+def _short(sc) -> float:
+    """Long enough to contain every event's first 60 ms, at most the full duration."""
+    starts = [p.start for p in sc.pushes] + [i.start + 0.12 for i in sc.impacts]
+    end = max(starts, default=0.1) + 0.06
+    return min(sc.duration, end)
+
+
+def test_at_least_ten_scenarios_cover_the_issue_list():
+    names = {p.stem for p in SHIPPED}
+    assert len(names) >= 10
+    for required in (
+        "push_pelvis",
+        "two_pushes",
+        "table_torso",
+        "sphere_knee",
+        "half_sine",
+        "wave_push",
+        "floating_multi",
+        "noisy_push",
+        "g1_push",
+    ):
+        assert required in names
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_scenario_runs_with_physics_consistent_truth(path):
+    sc = load_scenario(path)
+    rep = run_scenario(sc, duration=_short(sc))
+    assert rep["scenario"] == sc.name
+    assert {"scenario", "passed", "rtf", "false_alarms", "events"} <= set(rep)
+    assert not rep["fallen"]
+    assert rep["rtf"] > 0
+    if not sc.sim.noise.active:  # the observer reproduces MuJoCo's truth through its filter
+        assert rep["observer_rel_error"] < 1e-6
+    for ev in rep["events"]:
+        assert EVENT_KEYS <= set(ev)
+        if ev["kind"] != "table" or sc.tables:
+            assert ev["onset_s"] is not None, f"{ev['name']} never touched the robot"
+    json.dumps(rep)
+
+
+def test_single_push_on_a_sensed_part_is_scored_on_the_true_link():
+    rep = run_scenario(load_scenario("push_left_arm"), duration=0.45)
+    (ev,) = rep["events"]
+    assert ev["link_true"] == "arm_left_4_link"
+    assert ev["link_est"] == "arm_left_4_link"
+    assert ev["detect_delay_ms"] is not None and ev["detect_delay_ms"] <= 2.0
+    assert ev["position_error_m"] < 0.005
+    assert ev["force_error_rel"] < 0.02
+
+
+def test_cli_writes_json_and_trace_and_sets_exit_status(tmp_path):
+    out, trace = tmp_path / "r.json", tmp_path / "t.npz"
+    cmd = [sys.executable, "-m", "scenes", "run", "push_left_arm", "--duration", "0.4"]
+    res = subprocess.run(
+        [*cmd, "--json", str(out), "--trace", str(trace)], cwd=ROOT, capture_output=True, text=True
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "left_elbow" in res.stdout and "rtf" in res.stdout
+    rep = json.loads(out.read_text())
+    assert rep["passed"] is True
+    log = np.load(trace)
+    n = log["t"].shape[0]
+    assert n == 400
+    assert log["q"].shape == (n, 39) and log["v"].shape == (n, 38) and log["tau"].shape == (n, 32)
+    assert log["ft"].shape == (n, 9, 6) and list(log["ft_names"])[0] == "left_foot"
+    assert str(log["robot"]) == "talos" and float(log["dt"]) == 1e-3
+    # a tolerance that cannot hold makes the exit status non-zero
+    strict = tmp_path / "strict.toml"
+    text = (ROOT / "scenes/scenarios/push_left_arm.toml").read_text()
+    strict.write_text(
+        text.replace("position_error_median_m = 0.005", "position_error_median_m = 0.0")
+    )
+    res = subprocess.run(
+        [*cmd[:4], str(strict), "--duration", "0.4"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert res.returncode == 1
+    assert "FAIL" in res.stdout and "position_error_m" in res.stdout
+
+
+def test_trace_replays_through_the_estimator(tmp_path):
+    from estimator import Estimator, EstimatorConfig, load_robot
+
+    trace = tmp_path / "t.npz"
+    rep = run_scenario(load_scenario("push_pelvis"), duration=0.4, trace=trace)
+    log = np.load(trace)
+    robot = load_robot(str(log["robot"]), sensors=str(log["sensors"]))
+    from estimator import Measurement
+
+    est = Estimator(robot, EstimatorConfig(dt=float(log["dt"])))
+    for k in range(log["t"].shape[0]):
+        e = est.step(
+            Measurement(
+                t=log["t"][k], q=log["q"][k], v=log["v"][k], tau=log["tau"][k], ft=log["ft"][k]
+            )
+        )
+    # the replayed observer ends where the live run's truth says it should
+    assert np.abs(e.tau_ext - log["tau_ext_true"][-1]).max() < 2.0
+    assert rep["events"][0]["onset_s"] is not None
