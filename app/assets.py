@@ -112,6 +112,36 @@ def load_urdf_meshes(
     return out
 
 
+def merge_by_body(
+    meshes: dict[str, LinkMesh], link_body: dict[str, str], body_from_link: dict[str, np.ndarray]
+) -> dict[str, LinkMesh]:
+    """Merge link meshes into one mesh per rigid body, in the body's first-link frame.
+
+    Links fixed to the same joint move together; drawing them as one node halves the pose
+    updates per frame without changing what is seen.
+    """
+    groups: dict[str, list[LinkMesh]] = {}
+    for link, m in meshes.items():
+        groups.setdefault(link_body.get(link, link), []).append(m)
+    out: dict[str, LinkMesh] = {}
+    for body, ms in groups.items():
+        verts, faces, n = [], [], 0
+        for m in ms:
+            T = body_from_link.get(m.link, np.eye(4))
+            v = np.asarray(m.vertices_link, float) @ T[:3, :3].T + T[:3, 3]
+            verts.append(v)
+            faces.append(np.asarray(m.faces, np.int64) + n)
+            n += len(v)
+        main = next((m for m in ms if m.link == body), ms[0])
+        out[body] = LinkMesh(
+            link=body,
+            vertices_link=np.ascontiguousarray(np.vstack(verts), dtype=np.float32),
+            faces=np.ascontiguousarray(np.vstack(faces), dtype=np.uint32),
+            color=main.color,
+        )
+    return out
+
+
 def meshes_from_trimesh(meshes: dict[str, trimesh.Trimesh]) -> dict[str, LinkMesh]:
     """Wrap a dict of link-frame trimesh meshes (e.g. the estimator's collision hulls)."""
     return {

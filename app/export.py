@@ -13,8 +13,8 @@ import time
 
 import viser
 
-from app.assets import LinkMesh, load_urdf_meshes
 from app.backend import BackendConfig, load_scenario
+from app.server import robot_meshes
 from app.simloop import run_offline
 from app.view import SceneView
 
@@ -50,12 +50,8 @@ def export_scenario(
         def on_frame(frame) -> None:
             if frame.robot_info is not None:
                 info = frame.robot_info
-                visual = load_urdf_meshes(info.urdf_path, tuple(info.package_dirs), "visual")
-                collision = {
-                    k: LinkMesh(link=k, vertices_link=v, faces=f, color=(60, 200, 90))
-                    for k, (v, f) in info.collision_meshes.items()
-                }
-                view.build_robot(visual, collision)
+                visual, collision = robot_meshes(info)
+                view.build_robot(visual, collision, link_body=info.link_body)
             view.draw(frame)
             if state["rec"] is None:
                 state["rec"] = server.get_scene_serializer()

@@ -15,7 +15,7 @@ import viser
 import viser.uplot
 
 from app import requests as rq
-from app.assets import LinkMesh, load_urdf_meshes
+from app.assets import LinkMesh, load_urdf_meshes, merge_by_body
 from app.backend import BackendConfig
 from app.chains import chain_residuals
 from app.interaction import DURATION_MODES, LIMITS, PushSettings, clamp
@@ -108,6 +108,7 @@ class App:
         self._record_last = 0.0
         self._last_gui = 0.0
         self._fall_notified = False
+        self._last_scores: list = []
         self._lock = threading.Lock()
         self.sim.start()
         self._build_gui()
@@ -388,13 +389,13 @@ class App:
     # ---- drawing thread --------------------------------------------------------------------
     def _rebuild_scene(self, frame: Frame | None) -> None:
         robot = self.sim.robot
-        visual = load_urdf_meshes(robot.urdf_path, tuple(robot.package_dirs), "visual")
-        collision = {
-            link: LinkMesh(link=link, vertices_link=v, faces=f, color=(60, 200, 90))
-            for link, (v, f) in robot.collision_meshes.items()
-        }
+        visual, collision = robot_meshes(robot)
         self.view.build_robot(
-            visual, collision, on_click=self._on_link_click, on_drag=self._on_link_drag
+            visual,
+            collision,
+            on_click=self._on_link_click,
+            on_drag=self._on_link_drag,
+            link_body=robot.link_body,
         )
         self._chains = dict(robot.chains_v)
         self._hist.clear()
@@ -491,13 +492,32 @@ class App:
         if not frame.fallen:
             self._fall_notified = False
         self.g_estimates.content = estimates_markdown(frame.estimate)
-        self.g_metrics.content = metrics_markdown(frame.scores)
+        if frame.scores:
+            self._last_scores = frame.scores
+            self.g_metrics.content = metrics_markdown(frame.scores)
+        elif self._last_scores:
+            self.g_metrics.content = "last push (ended):  \n" + metrics_markdown(self._last_scores)
+        else:
+            self.g_metrics.content = metrics_markdown([])
         t, ftrue, fest, det, ncon = self._hist.arrays(["f_true", "f_est", "detected", "n_contacts"])
         if len(t) >= 2:
             self._plot_force.data = (t, ftrue, fest)
             self._plot_detect.data = (t, det, ncon)
             if self._plot_resid is not None:
                 self._plot_resid.data = self._hist.arrays(["r_" + k for k in self._resid_keys])
+
+
+def robot_meshes(robot) -> tuple[dict[str, LinkMesh], dict[str, LinkMesh]]:
+    """Visual and collision meshes of a RobotInfo, merged per rigid body."""
+    visual = load_urdf_meshes(robot.urdf_path, tuple(robot.package_dirs), "visual")
+    collision = {
+        link: LinkMesh(link=link, vertices_link=v, faces=f, color=(60, 200, 90))
+        for link, (v, f) in robot.collision_meshes.items()
+    }
+    return (
+        merge_by_body(visual, robot.link_body, robot.body_from_link),
+        merge_by_body(collision, robot.link_body, robot.body_from_link),
+    )
 
 
 def _choice(value: str, options: tuple[str, ...]) -> str:

@@ -60,6 +60,8 @@ class RobotInfo:
             the estimator intersects with (or the raw URDF collision meshes for the stand-in).
         chains_v: chain name -> indices into v (nv,).
         sensor_names: F/T sensors in measurement order.
+        link_body: link -> first link of its rigid body (links fixed to the same joint).
+        body_from_link: link -> (4, 4) pose of the link frame in its body link's frame.
     """
 
     name: str
@@ -69,6 +71,8 @@ class RobotInfo:
     collision_meshes: dict[str, tuple[np.ndarray, np.ndarray]]
     chains_v: dict[str, np.ndarray]
     sensor_names: tuple[str, ...]
+    link_body: dict[str, str] = dataclasses.field(default_factory=dict)
+    body_from_link: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 def robot_info(robot, pick_meshes: dict[str, trimesh.Trimesh]) -> RobotInfo:
@@ -86,6 +90,18 @@ def robot_info(robot, pick_meshes: dict[str, trimesh.Trimesh]) -> RobotInfo:
         from app.chains import chain_indices
 
         chains_v = chain_indices(model)
+    link_body: dict[str, str] = {}
+    body_from_link: dict[str, np.ndarray] = {}
+    first: dict[int, int] = {}
+    for i, fr in enumerate(model.frames):
+        if fr.type == pin.FrameType.BODY:
+            first.setdefault(int(fr.parentJoint), i)
+    for fr in model.frames:
+        if fr.type != pin.FrameType.BODY:
+            continue
+        b = model.frames[first[int(fr.parentJoint)]]
+        link_body[fr.name] = b.name
+        body_from_link[fr.name] = (b.placement.inverse() * fr.placement).homogeneous
     return RobotInfo(
         name=str(robot.name),
         urdf_path=str(robot.urdf_path),
@@ -97,6 +113,8 @@ def robot_info(robot, pick_meshes: dict[str, trimesh.Trimesh]) -> RobotInfo:
         },
         chains_v=chains_v,
         sensor_names=tuple(sn.name for sn in robot.sensors),
+        link_body=link_body,
+        body_from_link=body_from_link,
     )
 
 
@@ -124,6 +142,7 @@ class Frame:
         config: the backend configuration in use.
         robot_info: set on the first frame after a (re)build, else None.
         env: environment bodies (tables, impactors) for drawing.
+        push_count: pushes applied since the app started (all origins).
     """
 
     seq: int
@@ -146,6 +165,7 @@ class Frame:
     config: BackendConfig
     robot_info: RobotInfo | None = None
     env: list = dataclasses.field(default_factory=list)
+    push_count: int = 0
 
 
 class SimLoop:
@@ -335,6 +355,7 @@ class SimLoop:
         for pid, pv in list(self._pushes.items()):
             if pv.t_end is not None and t >= pv.t_end:
                 self._pushes.pop(pid, None)
+                self._detect_time.pop(pid, None)
                 b.remove_push(pid)
         est = b.estimate
         if est is not None and getattr(est, "detected", False):
@@ -345,6 +366,7 @@ class SimLoop:
     def _add_push(self, cmd: PushCommand, *, origin: str, client_id: int) -> int:
         b = self._backend
         pid = b.add_push(cmd)
+        self.stats["pushes"] = self.stats.get("pushes", 0) + 1
         t0 = b.time
         self._pushes[pid] = PushView(
             pid=pid,
@@ -517,6 +539,8 @@ class SimLoop:
     def _publish(self) -> None:
         b = self._backend
         now = time.perf_counter()
+        if self._rtf_window and b.time < self._rtf_window[-1][1]:
+            self._rtf_window.clear()  # reset or rebuild: time went back
         self._rtf_window.append((now, b.time))
         if len(self._rtf_window) >= 2:
             (w0, s0), (w1, s1) = self._rtf_window[0], self._rtf_window[-1]
@@ -585,6 +609,7 @@ class SimLoop:
             config=self.config,
             robot_info=self._robot_info if self._info_pending else None,
             env=b.environment(),
+            push_count=self.stats.get("pushes", 0),
         )
         self._info_pending = False
         if self._sink is not None:

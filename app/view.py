@@ -79,6 +79,7 @@ class SceneView:
         self._labels: dict[str, viser.LabelHandle] = {}
         self._env: dict[str, object] = {}
         self.layers = Layers()
+        self.link_body: dict[str, str] = {}
         self._sent: dict[str, np.ndarray] = {}
         self.scene.add_grid("/floor", width=6.0, height=6.0, cell_size=0.25, position=(0, 0, 0))
         self.scene.set_up_direction("+z")
@@ -90,8 +91,14 @@ class SceneView:
         *,
         on_click: Callable | None = None,
         on_drag: Callable | None = None,
+        link_body: dict[str, str] | None = None,
     ) -> None:
-        """(Re)create the robot meshes. Callbacks are attached to every visual link mesh."""
+        """(Re)create the robot meshes (one per rigid body, named by its first link).
+
+        Callbacks are attached to every visual mesh. link_body maps every URDF link to the body
+        node that draws it (for tinting detected links).
+        """
+        self.link_body = dict(link_body or {})
         for h in list(self.link_handles.values()) + list(self.collision_handles.values()):
             h.remove()
         self.link_handles.clear()
@@ -218,9 +225,11 @@ class SceneView:
         lay = self.layers
         s = lay.force_scale_m_per_n
         est = frame.estimate
+        lb = self.link_body
         detected = set(getattr(est, "detected_links", []) or []) if est is not None else set()
         contacts = list(getattr(est, "contacts", []) or []) if est is not None else []
-        unsure = {c.link for c in contacts if not getattr(c, "isolated", True)}
+        unsure = {lb.get(c.link, c.link) for c in contacts if not getattr(c, "isolated", True)}
+        detected = {lb.get(k, k) for k in detected}
         with self.server.atomic():
             for link, h in self.link_handles.items():
                 pose = frame.link_poses_world.get(link)

@@ -1,0 +1,159 @@
+"""Soak run: a scripted websocket client clicks random links for N minutes.
+
+Reports the memory growth of the app (server process + simulation process, resident set size,
+from the end of a warm-up to the end of the run), the real-time factor (simulated time over wall
+time for the whole run, and the range of the published per-second RTF) and the pose stream rate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+import time
+
+import numpy as np
+import psutil
+
+from app import requests as rq
+from app.aim import ray_onto_link
+from app.backend import BackendConfig
+from app.server import App
+from app.wsclient import ScriptedClient
+
+
+@dataclasses.dataclass(kw_only=True)
+class SoakReport:
+    minutes: float
+    clicks: int
+    pushes_landed: int
+    resets: int
+    rss_start_mb: float
+    rss_end_mb: float
+    rss_peak_mb: float
+    rtf_overall: float
+    rtf_min: float
+    rtf_median: float
+    stream_hz_min: float
+    client_scene_hz_median: float
+
+    @property
+    def memory_growth_pct(self) -> float:
+        return 100.0 * (self.rss_end_mb - self.rss_start_mb) / self.rss_start_mb
+
+    @property
+    def passed(self) -> bool:
+        return self.memory_growth_pct < 5.0 and self.rtf_overall >= 1.0
+
+    def text(self) -> str:
+        verdict = "PASS" if self.passed else "FAIL"
+        return (
+            f"soak {self.minutes:.1f} min: {self.clicks} clicks, "
+            f"{self.pushes_landed} pushes landed, {self.resets} resets after falls\n"
+            f"memory (server + simulation RSS): {self.rss_start_mb:.0f} MB after warm-up -> "
+            f"{self.rss_end_mb:.0f} MB at end (peak {self.rss_peak_mb:.0f} MB), growth "
+            f"{self.memory_growth_pct:+.1f} % (target < 5 %)\n"
+            f"real-time factor: {self.rtf_overall:.2f} overall (sim time / wall time), per-second "
+            f"min {self.rtf_min:.2f}, median {self.rtf_median:.2f} (target >= 1)\n"
+            f"stream: server draw rate min {self.stream_hz_min:.0f} Hz; client scene updates "
+            f"median {self.client_scene_hz_median:.0f} Hz\n"
+            f"verdict: {verdict}"
+        )
+
+
+def _rss_mb(pids: list[int]) -> float:
+    total = 0
+    for pid in pids:
+        try:
+            total += psutil.Process(pid).memory_info().rss
+        except psutil.NoSuchProcess:
+            pass
+    return total / 1e6
+
+
+def run_soak(
+    *,
+    minutes: float,
+    robot: str = "talos",
+    port: int = 8090,
+    warmup_s: float | None = None,
+    click_period_s: float = 1.0,
+    seed: int = 0,
+    log=print,
+) -> SoakReport:
+    """Run the app with a scripted client clicking random links; returns the report."""
+    rng = random.Random(seed)
+    app = App(BackendConfig(robot=robot), port=port, verbose=False)
+    client = ScriptedClient(app.url)
+    try:
+        client.connect()
+        client.send_camera((2.3, 1.5, 1.5), (0.0, 0.0, 0.85))
+        pids = [psutil.Process().pid, app.sim.pid]
+        total_s = 60.0 * minutes
+        warm = min(30.0, 0.1 * total_s) if warmup_s is None else warmup_s
+        links = sorted(app.sim.robot.collision_meshes)
+        clicks = resets = 0
+        rtfs: list[float] = []
+        streams: list[float] = []
+        client_hz: list[float] = []
+        t_begin = time.perf_counter()
+        sim_t0 = app.sim.latest().t
+        sim_acc = 0.0
+        last_t = sim_t0
+        rss_start = None
+        peak = 0.0
+        next_click = t_begin + 1.0
+        next_sample = t_begin + 1.0
+        while time.perf_counter() - t_begin < total_s:
+            now = time.perf_counter()
+            f = app.sim.latest()
+            if f.t >= last_t:
+                sim_acc += f.t - last_t
+            last_t = f.t
+            if now >= next_sample:
+                next_sample += 1.0
+                rtfs.append(f.rtf)
+                streams.append(app.stream_rate_hz())
+                client_hz.append(client.scene_rate_hz())
+                rss = _rss_mb(pids)
+                peak = max(peak, rss)
+                if rss_start is None and now - t_begin >= warm:
+                    rss_start = rss
+                    log(f"warm-up done: RSS {rss:.0f} MB")
+            if f.fallen:
+                app.sim.submit(rq.Reset())
+                resets += 1
+                time.sleep(0.5)
+                continue
+            if now >= next_click:
+                next_click = now + click_period_s * rng.uniform(0.5, 1.5)
+                link = rng.choice(links)
+                aim = ray_onto_link(app.sim.robot, f, link, rng=np.random.default_rng(clicks))
+                clicks += 1
+                if aim is not None:
+                    client.click_node(f"/robot/{link}", aim[0], aim[1])
+                if rng.random() < 0.05:
+                    app.sim.submit(rq.ClearPushes())
+            time.sleep(0.02)
+        wall = time.perf_counter() - t_begin
+        time.sleep(0.3)
+        landed = app.sim.latest().push_count
+        rss_end = _rss_mb(pids)
+        if rss_start is None:
+            rss_start = rss_end
+        return SoakReport(
+            minutes=wall / 60.0,
+            clicks=clicks,
+            pushes_landed=landed,
+            resets=resets,
+            rss_start_mb=rss_start,
+            rss_end_mb=rss_end,
+            rss_peak_mb=max(peak, rss_end),
+            rtf_overall=sim_acc / wall,
+            rtf_min=float(np.min(rtfs[2:] or rtfs)) if rtfs else 0.0,
+            rtf_median=float(np.median(rtfs)) if rtfs else 0.0,
+            stream_hz_min=float(np.min(streams[2:] or streams)) if streams else 0.0,
+            client_scene_hz_median=float(np.median(client_hz)) if client_hz else 0.0,
+        )
+    finally:
+        client.close()
+        app.stop()
