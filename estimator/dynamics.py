@@ -153,10 +153,16 @@ class LoadCompensator:
                 self.segment_matrix[s.index, index[c]] = -1.0
         self.joint_ids = np.array([s.joint_id for s in sensors], dtype=int)
 
-    def subtree_dynamics_joint(self, q, v, a) -> np.ndarray:
-        """(S, 6) wrench needed to move each sensor's subtree, in its joint frame [N, N m]."""
-        data = self.data
-        pin.rnea(self.model, data, q, v, a)
+    def subtree_dynamics_joint(self, q, v, a, data=None) -> np.ndarray:
+        """(S, 6) wrench needed to move each sensor's subtree, in its joint frame [N, N m].
+
+        Args:
+            data: a Pinocchio Data on which RNEA(q, v, a) without external forces and with this
+                compensator's gravity has just run (reused instead of running it again).
+        """
+        if data is None:
+            data = self.data
+            pin.rnea(self.model, data, q, v, a)
         out = np.empty((self.n, 6))
         for i, j in self.at_joint:
             out[i] = data.f[j].vector
@@ -169,9 +175,9 @@ class LoadCompensator:
             out[i] = f.vector
         return out
 
-    def external_subtree_joint(self, q, v, a, ft: np.ndarray) -> np.ndarray:
+    def external_subtree_joint(self, q, v, a, ft: np.ndarray, data=None) -> np.ndarray:
         """(S, 6) external wrench on each sensor's subtree, joint frame [N, N m]."""
-        dyn = self.subtree_dynamics_joint(q, v, a)
+        dyn = self.subtree_dynamics_joint(q, v, a, data)
         return dyn - np.einsum("sij,sj->si", self.x_sensor_to_joint, ft)
 
     def readings_from_external(self, q, v, a, f_ext_joint: np.ndarray) -> np.ndarray:

@@ -160,6 +160,24 @@ def draw_case(
     raise unknown_name("mode", mode, MODES)
 
 
+def iter_cases(robot: RobotModel, mode: str, n: int, seed: int = 0):
+    """Yield (index, q, true contacts) of the cases ``run_ideal`` draws for (mode, n, seed).
+
+    The draws depend only on the seed, so a single case can be regenerated for a reproducer.
+    """
+    manip_links = None
+    if mode == "manip":
+        region = set().union(*end_effector_regions(robot).values())
+        manip_links = {p.link for p in robot.collision.pieces} - region
+        if not manip_links:
+            raise EstimatorError("every link with geometry lies in an end-effector region")
+    rng = np.random.default_rng(seed)
+    sampler = SurfaceSampler(robot)
+    for i in range(n):
+        q, contacts = draw_case(mode, robot, sampler, rng, manip_links)
+        yield i, q, contacts
+
+
 def _rank(a: np.ndarray) -> int:
     if a.size == 0:
         return 0
@@ -330,6 +348,9 @@ def summarize(cases: list[_Case], method: str, max_failures: int = 50) -> dict:
         "silent_failures": int(sum(not o.success and not o.ambiguous for o in outs)),
         "failures_total": len(failures),
         "failures": failures[:max_failures],
+        # the failures that matter most, listed in full (up to max_failures each)
+        "rd0_failures": [f for f in failures if f["rank_deficit"] == 0][:max_failures],
+        "silent_failure_cases": [f for f in failures if not f["ambiguous"]][:max_failures],
     }
     rd0 = by_rd.get("0", {"count": 0, "success": 0})
     out["rd0_success_rate"] = rd0["success"] / rd0["count"] if rd0["count"] else None
@@ -403,14 +424,6 @@ def run_ideal(
         raise EstimatorError(f"robot {robot.name!r} has no known end effectors for mode 'manip'")
     known = tuple(link for link, _ in robot.end_effectors) if mode == "manip" else ()
     isolators = {m: StaticIsolator(robot, _ideal_config(m, known)) for m in methods}
-    manip_links = None
-    if mode == "manip":
-        region = set().union(*end_effector_regions(robot).values())
-        manip_links = {p.link for p in robot.collision.pieces} - region
-        if not manip_links:
-            raise EstimatorError("every link with geometry lies in an end-effector region")
-    rng = np.random.default_rng(seed)
-    sampler = SurfaceSampler(robot)
     data = robot.model.createData()
     comp = LoadCompensator(robot) if robot.sensors else None
     rd_mismatches: list[int] = []
@@ -418,8 +431,7 @@ def run_ideal(
     cases: list[_Case] = []
     t_start = time.perf_counter()
     t_iso = 0.0
-    for i in range(n):
-        q, contacts = draw_case(mode, robot, sampler, rng, manip_links)
+    for i, q, contacts in iter_cases(robot, mode, n, seed):
         tau_ext = generalized_force(robot, data, q, contacts)
         ft = static_readings(robot, comp, data, q, contacts) if comp is not None else None
         links = [c.link for c in contacts]

@@ -64,13 +64,17 @@ class _Analyser:
         self.sensor_offsets = np.array(
             [s.placement_joint.translation for s in robot.sensors]
         ).reshape(-1, 3)
+        self.chain_names = list(robot.chains)
+        self.chain_index = np.zeros(robot.model.njoints, dtype=int)
+        for j, name in robot.joint_chain.items():
+            self.chain_index[j] = self.chain_names.index(name)
         index = {s.name: s.index for s in robot.sensors}
         self.children = [[index[c] for c in s.children] for s in robot.sensors]
         self.top_masks = np.array(
             [self.iso.support_mask(self.sensor_joints[i]) for i in self.top], dtype=float
         ).T.reshape(robot.nv, -1)
 
-    def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None) -> Estimate:
+    def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None, rnea_data=None) -> Estimate:
         """One sample. ``lag`` filters the F/T wrenches like the observer filters tau_ext.
 
         The observer output is the external generalized force passed through a first-order
@@ -93,7 +97,7 @@ class _Analyser:
                     f"method {cfg.method!r} needs F/T readings for sensors "
                     f"{[s.name for s in robot.sensors]}"
                 )
-            f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft)
+            f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft, rnea_data)
             rot, pos = iso.joint_poses(self.sensor_joints)
             f_w = np.einsum("sij,sj->si", rot, f_d_joint[:, :3])
             w_d = np.empty_like(f_d_joint)
@@ -175,10 +179,12 @@ class _Analyser:
         est.joint_active = np.abs(rows) > iso.joint_threshold
         est.base_active = iso.base_active(tau_res)
         chain_of = robot.joint_chain
-        active_chains = {chain_of[c.body_joint] for c in contacts}
-        for j in np.flatnonzero(est.joint_active):
-            active_chains.add(chain_of[j + 2])
-        est.chains_active = {name: name in active_chains for name in robot.chains}
+        on = np.zeros(len(self.chain_names), dtype=bool)
+        on[self.chain_index[2:][est.joint_active]] = True
+        for c in contacts:
+            on[self.chain_index[c.body_joint]] = True
+        est.chains_active = dict(zip(self.chain_names, on.tolist(), strict=True))
+        del chain_of
         return est
 
 
@@ -236,6 +242,8 @@ class Estimator:
         self._model.gravity = pin.Motion(np.r_[np.asarray(self.config.gravity), np.zeros(3)])
         self.observer.model = self._model
         self.observer.data = self._model.createData()
+        # the compensator's model has the same gravity: its RNEA is the observer's RNEA
+        self._share_rnea = self._analyser.comp is not None
         self._prev: Measurement | None = None
         self._lag_state = None
         self._lag_prev = None
@@ -292,13 +300,21 @@ class Estimator:
             est = self._analyser.analyse(t, q, v, qdd, r, ft, lag=self._lag)
         else:
             prev = self._prev
-            self._prev = Measurement(
-                t=t, q=q.copy(), v=v.copy(), tau=tau.copy(), ft=None if ft is None else ft.copy()
-            )
+            self._prev = (t, q.copy(), v.copy(), None if ft is None else ft.copy())
             if prev is None:
                 return Estimate(t=t, valid=False, message="first sample: no acceleration yet")
             qdd = self.observer.last_acceleration
-            est = self._analyser.analyse(prev.t, prev.q, prev.v, qdd, r, prev.ft, lag=self._lag)
+            # the observer just ran RNEA(q_prev, v_prev, qdd): reuse its internal wrenches
+            est = self._analyser.analyse(
+                prev[0],
+                prev[1],
+                prev[2],
+                qdd,
+                r,
+                prev[3],
+                lag=self._lag,
+                rnea_data=self.observer.data if self._share_rnea else None,
+            )
         return est
 
 

@@ -7,6 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 METHODS = ("jt", "ft", "auto")
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
 ACCELERATION_SOURCES = ("observer", "finite_difference")
 
 
@@ -106,9 +110,9 @@ class ContactEstimate:
     isolated: bool
     segment: str
     body_joint: int
-    line_point_world: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    line_direction_world: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    pure_moment: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    line_point_world: np.ndarray = field(default_factory=lambda: _NAN3)
+    line_direction_world: np.ndarray = field(default_factory=lambda: _NAN3)
+    pure_moment: np.ndarray = field(default_factory=lambda: _ZERO3)
 
     def to_json(self) -> dict:
         """JSON-ready dict."""

@@ -175,13 +175,13 @@ def test_streaming_joint_torque_path_converges_to_the_push(talos_none):
     first_detection = None
     for k in range(len(traj.t)):
         e = est.step(Measurement(t=traj.t[k], q=traj.q[k], v=traj.v[k], tau=traj.tau[k]))
-        assert e.valid
+        assert e.valid == (k > 0)  # the first sample has no acceleration yet
         if k < onset:
             assert not e.detected
         elif e.detected and first_detection is None:
             first_detection = k
     assert first_detection is not None and first_detection - onset <= 2
-    pin.forwardKinematics(robot.model, data, traj.q[-1])
+    pin.forwardKinematics(robot.model, data, traj.q[-2])  # the estimate is one sample late
     truth = data.oMi[jid].act(p_local)
     assert len(e.contacts) == 1
     assert np.linalg.norm(e.contacts[0].point_world - truth) < 5e-3
