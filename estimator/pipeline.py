@@ -64,6 +64,7 @@ class _Analyser:
         self.sensor_offsets = np.array(
             [s.placement_joint.translation for s in robot.sensors]
         ).reshape(-1, 3)
+        self.sensed_segments = frozenset(s.name for s in robot.sensors)
         self.chain_names = list(robot.chains)
         self.chain_index = np.zeros(robot.model.njoints, dtype=int)
         for j, name in robot.joint_chain.items():
@@ -161,7 +162,7 @@ class _Analyser:
                 iso.root_joints,
                 self.root_links,
                 "root",
-                skip_segments=set(robot.link_segment.values()) - {"root"},
+                skip_segments=self.sensed_segments,
             )
         else:  # ft: the parts no sensor sees are detected but not isolated
             jt, rd, amb, msg = [], 0, False, ""
