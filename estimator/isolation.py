@@ -57,12 +57,18 @@ class Isolator:
         self.data = robot.model.createData()
         model = self.model
         nj = robot.nj
-        thr = np.broadcast_to(np.asarray(config.joint_threshold, dtype=float), (nj,)).copy()
-        self.joint_threshold = thr
-        self.base_threshold = np.r_[
-            np.full(3, config.base_force_threshold), np.full(3, config.base_moment_threshold)
-        ]
-        self.row_threshold = np.r_[self.base_threshold, thr]
+        thr = np.broadcast_to(np.asarray(config.joint_threshold, dtype=float), (nj,))
+        # one array; the base and joint thresholds are views, so adapting it adapts all
+        self.row_threshold = np.concatenate(
+            [
+                np.full(3, config.base_force_threshold),
+                np.full(3, config.base_moment_threshold),
+                thr,
+            ]
+        )
+        self.base_threshold = self.row_threshold[:6]
+        self.joint_threshold = self.row_threshold[6:]
+        self.nominal_row_threshold = self.row_threshold.copy()
         # tree structure
         self.parents = np.array(model.parents, dtype=int)
         self.subtree = [tuple(int(j) for j in model.subtrees[j]) for j in range(model.njoints)]

@@ -65,6 +65,9 @@ class _Analyser:
             [s.placement_joint.translation for s in robot.sensors]
         ).reshape(-1, 3)
         self.sensed_segments = frozenset(s.name for s in robot.sensors)
+        n_s = len(robot.sensors)
+        self.seg_force_threshold = np.full(n_s, config.sensor_force_threshold)
+        self.seg_moment_threshold = np.full(n_s, config.sensor_moment_threshold)
         self.chain_names = list(robot.chains)
         self.chain_index = np.zeros(robot.model.njoints, dtype=int)
         for j, name in robot.joint_chain.items():
@@ -114,8 +117,10 @@ class _Analyser:
             m_seg = w_seg[:, 3:] - cross_rows(origins, f_seg)
             seg_local = np.concatenate([f_seg, m_seg], axis=1)
             est.segment_wrench_world = seg_local
-            on_all = (np.sqrt((f_seg * f_seg).sum(axis=1)) > cfg.sensor_force_threshold) | (
-                np.sqrt((m_seg * m_seg).sum(axis=1)) > cfg.sensor_moment_threshold
+            est.segment_force_norm = np.sqrt((f_seg * f_seg).sum(axis=1))
+            est.segment_moment_norm = np.sqrt((m_seg * m_seg).sum(axis=1))
+            on_all = (est.segment_force_norm > self.seg_force_threshold) | (
+                est.segment_moment_norm > self.seg_moment_threshold
             )
             est.segment_active = on_all
             for i in np.flatnonzero(on_all):
@@ -224,6 +229,53 @@ def _as_ft(robot: RobotModel, ft) -> np.ndarray | None:
     return a
 
 
+class NoiseTracker:
+    """Thresholds that follow the measured noise of the detection signals.
+
+    For every signal (the residual generalized force rows, each segment's force and moment
+    norm) it keeps an exponentially weighted mean over ``mean_time`` and the mean square of the
+    deviation from it over ``noise_time``, updated only while no collision is detected. The
+    threshold is ``max(nominal, sigma_factor * rms deviation + |mean|)``: noise and slowly
+    varying offsets (model error, sway) stay below it, contacts rise above it.
+    """
+
+    def __init__(self, analyser: _Analyser, config: EstimatorConfig) -> None:
+        self.a = analyser
+        self.k = float(config.threshold_sigma)
+        self.alpha_mean = min(1.0, config.dt / config.threshold_mean_time)
+        self.alpha_var = min(1.0, config.dt / config.threshold_noise_time)
+        self.rows_nominal = analyser.iso.nominal_row_threshold.copy()
+        self.f_nominal = analyser.seg_force_threshold.copy()
+        self.m_nominal = analyser.seg_moment_threshold.copy()
+        n = len(self.rows_nominal) + 2 * len(self.f_nominal)
+        self.mean = None
+        self.var = np.zeros(n)
+        self.samples = 0
+
+    def update(self, est: Estimate) -> None:
+        """Learn from a sample with no collision; then set the thresholds for the next one."""
+        if not est.valid or est.tau_residual is None:
+            return
+        collision = any(c.kind != "end_effector" for c in est.contacts)
+        parts = [np.abs(est.tau_residual)]
+        if est.segment_force_norm is not None:
+            parts += [est.segment_force_norm, est.segment_moment_norm]
+        x = np.concatenate(parts)
+        if self.mean is None:
+            self.mean = x.copy()
+        if not collision:
+            dev = x - self.mean
+            self.mean += self.alpha_mean * dev
+            self.var += self.alpha_var * (dev * dev - self.var)
+            self.samples += 1
+        level = self.k * np.sqrt(self.var) + np.abs(self.mean)
+        nr, ns = len(self.rows_nominal), len(self.f_nominal)
+        np.maximum(self.rows_nominal, level[:nr], out=self.a.iso.row_threshold)
+        if ns and len(level) > nr:
+            np.maximum(self.f_nominal, level[nr : nr + ns], out=self.a.seg_force_threshold)
+            np.maximum(self.m_nominal, level[nr + ns :], out=self.a.seg_moment_threshold)
+
+
 class Estimator:
     """Streaming estimator: feed one ``Measurement`` per sample, get an ``Estimate``.
 
@@ -249,6 +301,9 @@ class Estimator:
         self._lag_state = None
         self._lag_prev = None
         self._tau_full = np.zeros(robot.nv)
+        self.noise = (
+            NoiseTracker(self._analyser, self.config) if self.config.adaptive_thresholds else None
+        )
 
     def reset(self) -> None:
         """Restart the observer (e.g. after the robot was repositioned)."""
@@ -316,6 +371,8 @@ class Estimator:
                 lag=self._lag,
                 rnea_data=self.observer.data if self._share_rnea else None,
             )
+        if self.noise is not None:
+            self.noise.update(est)
         return est
 
 

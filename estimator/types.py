@@ -66,6 +66,12 @@ class EstimatorConfig:
             estimated wrench whose moment along the force, divided by the force's magnitude,
             exceeds this length [m] is not a single pushing force and is reported unisolated.
         gravity: gravity vector in the world frame [m/s^2].
+        adaptive_thresholds: streaming only: raise each detection threshold to
+            ``threshold_sigma`` times the measured noise of its signal plus its slow mean
+            (learned while no collision is detected); the fixed thresholds stay the floor.
+        threshold_sigma: noise multiple of the adaptive thresholds.
+        threshold_mean_time: time constant of the slow mean of each signal [s].
+        threshold_noise_time: time constant of the noise estimate [s].
     """
 
     dt: float = 1e-3
@@ -80,6 +86,10 @@ class EstimatorConfig:
     acceleration: str = "finite_difference"
     max_contacts: int = 8
     max_pure_moment_lever: float = 0.02
+    adaptive_thresholds: bool = False
+    threshold_sigma: float = 6.0
+    threshold_mean_time: float = 0.5
+    threshold_noise_time: float = 2.0
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
 
 
@@ -150,6 +160,8 @@ class Estimate:
             about the sensor origin; world axes), rows in ``RobotModel.sensors`` order.
         segment_active: (S,) bool, segment over threshold.
         qdd_hat: (nv,) acceleration estimate used for load compensation.
+        segment_force_norm: (S,) norm of each segment's external force [N].
+        segment_moment_norm: (S,) norm of each segment's external moment [N m].
         message: human-readable note (why invalid or ambiguous).
     """
 
@@ -168,6 +180,8 @@ class Estimate:
     segment_wrench_world: np.ndarray | None = None
     segment_active: np.ndarray | None = None
     qdd_hat: np.ndarray | None = None
+    segment_force_norm: np.ndarray | None = None
+    segment_moment_norm: np.ndarray | None = None
     message: str = ""
 
     def to_json(self) -> dict:
