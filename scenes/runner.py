@@ -132,6 +132,7 @@ def run_scenario(
     false_alarm_ticks = 0
     alarm_prev = False
     last_active = -math.inf
+    history: list[tuple[float, dict]] = []
     wall0 = time.perf_counter()
     ticks = 0
     for _ in range(n):
@@ -179,8 +180,22 @@ def run_scenario(
         for link, p, f, name, _ in tick[6]:
             if name in events and name not in active and float(np.linalg.norm(f)) > 0:
                 active[name] = (link, np.array(p), np.array(f))
-        t = m.t
-        unexpected = [c for c in e.contacts if c.link not in floor_links] if e.valid else []
+        # onsets on the truth timeline
+        t_now = m.t
+        for name in active:
+            ev = events[name]
+            if ev.onset is None:
+                ev.onset = t_now
+        history.append((t_now, active))
+        if len(history) > 4:
+            history.pop(0)
+        if not e.valid:
+            continue
+        # the estimate describes sample e.t (one sample late with finite-difference acceleration);
+        # detection latency counts from when it is available (t_now)
+        t = float(e.t)
+        active = next((a for th, a in reversed(history) if abs(th - t) < 0.5 * dt), {})
+        unexpected = [c for c in e.contacts if c.link not in floor_links]
         alarm = bool(unexpected)
         if active:
             last_active = t
@@ -193,7 +208,7 @@ def run_scenario(
         if not active:
             continue
         # ---- greedy matching of estimated contacts to active events
-        cands = [c for c in (e.contacts if e.valid else []) if np.all(np.isfinite(c.point_world))]
+        cands = [c for c in e.contacts if np.all(np.isfinite(c.point_world))]
         pairs = []
         for name, (link, p, _) in active.items():
             seg = robot.link_segment.get(link)
@@ -216,8 +231,6 @@ def run_scenario(
         settle = sc.settle_window_ms * 1e-3
         for name, (link, _, f) in active.items():
             ev = events[name]
-            if ev.onset is None:
-                ev.onset = t
             ev.last = t
             ev.true_link_counts[link] += 1
             fn = float(np.linalg.norm(f))
@@ -225,7 +238,7 @@ def run_scenario(
             if ev.detect is None:
                 seg = robot.link_segment.get(link)
                 if any(c.segment == seg for c in unexpected):
-                    ev.detect = t
+                    ev.detect = t_now
             mt = match.get(name)
             if mt is not None:
                 ev.f_est_max = max(ev.f_est_max, float(np.linalg.norm(mt[1].wrench_world[:3])))
@@ -243,8 +256,6 @@ def run_scenario(
             ev.force_err.append(float(np.linalg.norm(c.wrench_world[:3] - f)) / max(fn, 1e-9))
             ev.link_ok.append(body_of.get(c.link) == body_of.get(link))
             ev.links_est.append(c.link)
-        if sim.fallen and not sc.tolerances.get("continue_after_fall", False):
-            pass
         if sim.diverged:
             break
     wall = time.perf_counter() - wall0
@@ -386,23 +397,34 @@ def _check_event(ev: _EventLog, r: dict) -> list[str]:
 
 
 def _write_trace(path, rec, robot, sc: Scenario, dt: float) -> None:
-    """NPZ: t (N,), q (N,nq), v (N,nv), tau (N,nj), ft (N,S,6), ft_names (S,), robot, dt."""
+    """Write the estimator's measurement log (``estimator.replay.save_log``) plus the truth.
+
+    Keys: t (N,), q (N, nq), v (N, nv), tau (N, nj), ft (N, S, 6), ft_names (S,), robot,
+    layout, dt, and truth_tau_ext (N, nv): the true generalized external force per tick.
+    """
+    from estimator.replay import save_log
+
+    if not isinstance(sc.sim.sensors, str):
+        raise ValueError(
+            f"{sc.path}: --trace needs a built-in sensor layout (none, distal, paper); "
+            "the log format records the layout by name"
+        )
     S = len(robot.sensors)
     n = len(rec["t"])
-    ft = np.array(rec["ft"]).reshape(n, S, 6) if n else np.zeros((0, S, 6))
-    sensors = sc.sim.sensors if isinstance(sc.sim.sensors, str) else "custom"
-    np.savez(
+    ft = np.array(rec["ft"]).reshape(n, S, 6) if S else None
+    save_log(
         path,
         t=np.array(rec["t"]),
         q=np.array(rec["q"]).reshape(n, robot.nq),
         v=np.array(rec["v"]).reshape(n, robot.nv),
         tau=np.array(rec["tau"]).reshape(n, robot.nj),
+        robot=str(sc.sim.robot),
+        layout=sc.sim.sensors,
+        dt=dt,
         ft=ft,
-        ft_names=np.array([s.name for s in robot.sensors], dtype=str),
-        robot=np.array(sc.sim.robot),
-        sensors=np.array(sensors),
-        dt=np.array(dt),
-        tau_ext_true=np.array(rec["tau_ext_true"]).reshape(n, robot.nv),
+        ft_names=[s.name for s in robot.sensors] if S else None,
+        extra={"truth_tau_ext": np.array(rec["tau_ext_true"]).reshape(n, robot.nv)},
+        robot_model=robot,
     )
 
 

@@ -88,32 +88,35 @@ def test_cli_writes_json_and_trace_and_sets_exit_status(tmp_path):
     # a tolerance that cannot hold makes the exit status non-zero
     strict = tmp_path / "strict.toml"
     text = (ROOT / "scenes/scenarios/push_left_arm.toml").read_text()
-    strict.write_text(
-        text.replace("position_error_median_m = 0.005", "position_error_median_m = 0.0")
-    )
+    strict.write_text(text.replace("survive = true", "survive = true\nmin_rtf = 1000.0"))
     res = subprocess.run(
         [*cmd[:4], str(strict), "--duration", "0.4"], cwd=ROOT, capture_output=True, text=True
     )
     assert res.returncode == 1
-    assert "FAIL" in res.stdout and "position_error_m" in res.stdout
+    assert "FAIL" in res.stdout and "rtf" in res.stdout
 
 
-def test_trace_replays_through_the_estimator(tmp_path):
+def test_trace_replays_offline_to_the_same_observer_output(tmp_path):
     from estimator import Estimator, EstimatorConfig, load_robot
+    from estimator.replay import load_log
 
     trace = tmp_path / "t.npz"
     rep = run_scenario(load_scenario("push_pelvis"), duration=0.4, trace=trace)
-    log = np.load(trace)
-    robot = load_robot(str(log["robot"]), sensors=str(log["sensors"]))
-    from estimator import Measurement
-
-    est = Estimator(robot, EstimatorConfig(dt=float(log["dt"])))
-    for k in range(log["t"].shape[0]):
-        e = est.step(
-            Measurement(
-                t=log["t"][k], q=log["q"][k], v=log["v"][k], tau=log["tau"][k], ft=log["ft"][k]
-            )
-        )
-    # the replayed observer ends where the live run's truth says it should
-    assert np.abs(e.tau_ext - log["tau_ext_true"][-1]).max() < 2.0
     assert rep["events"][0]["onset_s"] is not None
+    log = load_log(trace)
+    robot = load_robot(log.robot, sensors=log.layout)
+    est = Estimator(robot, EstimatorConfig(dt=log.dt, observer_gain=500.0))
+    truth = log.extra["truth_tau_ext"]
+    kdt = 500.0 * log.dt
+    filt = np.zeros(robot.nv)
+    worst = 0.0
+    for k, m in enumerate(log.measurements()):
+        e = est.step(m)
+        if k > 0:
+            filt = (1 - kdt) * filt + kdt * truth[k - 1]
+        if not e.valid:
+            assert k == 0  # finite-difference acceleration: the first sample has none
+            continue
+        worst = max(worst, np.linalg.norm(e.tau_ext - filt) / max(1.0, np.linalg.norm(filt)))
+    assert len(log) == 400
+    assert worst < 1e-6
