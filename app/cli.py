@@ -22,7 +22,7 @@ def _serve(args) -> int:
 def _export(args) -> int:
     from app.export import export_scenario
 
-    path, info = export_scenario(args.scene, args.out, fps=args.fps)
+    path, info = export_scenario(args.scene, args.out, fps=args.fps, speed=args.speed)
     print(f"wrote {path} ({info})")
     return 0
 
@@ -52,7 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("export", help="render a scenario headless into a self-contained HTML demo")
     e.add_argument("scene", help="scenario TOML file")
     e.add_argument("out", help="output .html")
-    e.add_argument("--fps", type=float, default=30.0)
+    e.add_argument("--fps", type=float, default=30.0, help="playback frames per second")
+    e.add_argument(
+        "--speed", type=float, default=0.25, help="playback speed (0.25 = 4x slow motion)"
+    )
     s = sub.add_parser("soak", help="random pushes from a scripted client; reports memory and RTF")
     s.add_argument("--minutes", type=float, default=30.0)
     s.add_argument("--robot", default="talos")

@@ -18,19 +18,25 @@ from app.server import robot_meshes
 from app.simloop import run_offline
 from app.view import SceneView
 
-CAMERA_POSITION = (2.3, 1.5, 1.5)
-CAMERA_LOOK_AT = (0.0, 0.0, 0.85)
+CAMERA_POSITION = (1.9, 1.2, 1.35)
+CAMERA_LOOK_AT = (0.0, 0.0, 0.8)
 
 
 def export_scenario(
-    scene_path: str, out_path: str, *, fps: float = 30.0, tail_s: float = 0.0
+    scene_path: str,
+    out_path: str,
+    *,
+    fps: float = 30.0,
+    speed: float = 0.25,
+    tail_s: float = 0.0,
 ) -> tuple[str, str]:
     """Render a scenario file into a standalone HTML demo.
 
     Args:
         scene_path: scenario TOML (scenes' schema).
         out_path: output .html.
-        fps: frames per simulated second in the playback (played back in real time).
+        fps: frames per second of the playback.
+        speed: playback speed (simulated seconds per playback second; 0.25 = 4x slow motion).
         tail_s: extra simulated time after the scenario's duration [s].
 
     Returns:
@@ -56,11 +62,13 @@ def export_scenario(
             if state["rec"] is None:
                 state["rec"] = server.get_scene_serializer()
             else:
-                state["rec"].insert_sleep(1.0 / fps)
+                state["rec"].insert_sleep(1.0 / fps)  # one frame = speed / fps simulated
             state["frames"] += 1
             state["last"] = frame
 
-        run_offline(BackendConfig(scenario=str(scene_path)), sc.duration + tail_s, fps, on_frame)
+        run_offline(
+            BackendConfig(scenario=str(scene_path)), sc.duration + tail_s, fps / speed, on_frame
+        )
         html = state["rec"].as_html()
     finally:
         server.stop()
@@ -70,6 +78,7 @@ def export_scenario(
     last = state["last"]
     summary = (
         f"{state['frames']} frames over {sc.duration + tail_s:.2f} s simulated, "
+        f"played at {speed:g}x, "
         f"{len(html) / 1e6:.1f} MB, rendered in {time.perf_counter() - t0:.0f} s; "
         f"robot fell: {bool(last.fallen) if last else '?'}"
     )
