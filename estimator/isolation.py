@@ -405,7 +405,7 @@ class Isolator:
                 jac[c.joint] = self.jacobian_world(c.joint)
             blocks.append(jac[c.joint][:, rows])
         a = np.vstack(blocks).T
-        w, rank, vt, s = _lstsq_rank(a, tau_rows)
+        w, rank, vt, s = _lstsq_rank(a, tau_rows, self.config.rank_tolerance)
         resid = tau_rows - a @ w
         over = int(np.sum(np.abs(resid) > thr_rows))
         pure = 0.0
@@ -427,7 +427,7 @@ class Isolator:
         if not joints:
             return 0
         a = np.vstack([self.jacobian_world(j)[:, rows] for j in joints]).T
-        _, rank, _, _ = _lstsq_rank(a, np.zeros(a.shape[0]))
+        _, rank, _, _ = _lstsq_rank(a, np.zeros(a.shape[0]), self.config.rank_tolerance)
         return 6 * len(joints) - rank
 
     def _ancestors(self, joint: int) -> list[int]:
@@ -650,10 +650,10 @@ def _skew(p: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
 
 
-def _lstsq_rank(a: np.ndarray, b: np.ndarray):
-    """Minimum-norm least squares with an explicit numerical rank."""
+def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
+    """Minimum-norm least squares with an explicit numerical rank (relative tolerance)."""
     u, s, vt = np.linalg.svd(a, full_matrices=True)
-    tol = max(a.shape) * np.finfo(float).eps * 1e4 * (s[0] if s.size else 0.0)
+    tol = rel_tol * (s[0] if s.size else 0.0)
     rank = int(np.sum(s > tol))
     coef = (u[:, :rank].T @ b) / s[:rank]
     return vt[:rank].T @ coef, rank, vt, s

@@ -78,7 +78,7 @@ class _Analyser:
             [self.iso.support_mask(self.sensor_joints[i]) for i in self.top], dtype=float
         ).T.reshape(robot.nv, -1)
 
-    def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None, rnea_data=None) -> Estimate:
+    def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None, rnea_data=None, smooth=None) -> Estimate:
         """One sample. ``lag`` filters the F/T wrenches like the observer filters tau_ext.
 
         The observer output is the external generalized force passed through a first-order
@@ -108,6 +108,8 @@ class _Analyser:
             w_d[:, :3] = f_w
             w_d[:, 3:] = np.einsum("sij,sj->si", rot, f_d_joint[:, 3:]) + cross_rows(pos, f_w)
             origins = pos + np.einsum("sij,sj->si", rot, self.sensor_offsets)
+            if smooth is not None:
+                w_d = smooth(w_d)
             w_seg = self.comp.segment_matrix @ w_d
             w_d_lag = w_d if lag is None else lag(w_d)
             w_seg_lag = self.comp.segment_matrix @ w_d_lag
@@ -232,11 +234,14 @@ def _as_ft(robot: RobotModel, ft) -> np.ndarray | None:
 class NoiseTracker:
     """Thresholds that follow the measured noise of the detection signals.
 
-    For every signal (the residual generalized force rows, each segment's force and moment
-    norm) it keeps an exponentially weighted mean over ``mean_time`` and the mean square of the
-    deviation from it over ``noise_time``, updated only while no collision is detected. The
-    threshold is ``max(nominal, sigma_factor * rms deviation + |mean|)``: noise and slowly
-    varying offsets (model error, sway) stay below it, contacts rise above it.
+    Signals: the residual generalized force rows and each segment's force and moment norms.
+    For each it keeps an exponentially weighted mean (time constant ``threshold_mean_time``)
+    and the mean square deviation from it (``threshold_noise_time``). During the first
+    ``threshold_warmup`` seconds every sample is learned; afterwards only samples within the
+    current threshold are, so a contact (an outlier that persists) is never learned as noise
+    while slow drifts (sway, model error) are. The threshold is
+    ``max(nominal, threshold_sigma * rms deviation + |mean|)``. Segments of known end
+    effectors (feet on the ground) keep their nominal thresholds.
     """
 
     def __init__(self, analyser: _Analyser, config: EstimatorConfig) -> None:
@@ -244,36 +249,57 @@ class NoiseTracker:
         self.k = float(config.threshold_sigma)
         self.alpha_mean = min(1.0, config.dt / config.threshold_mean_time)
         self.alpha_var = min(1.0, config.dt / config.threshold_noise_time)
+        self.warmup = max(1, int(round(config.threshold_warmup / config.dt)))
         self.rows_nominal = analyser.iso.nominal_row_threshold.copy()
         self.f_nominal = analyser.seg_force_threshold.copy()
         self.m_nominal = analyser.seg_moment_threshold.copy()
-        n = len(self.rows_nominal) + 2 * len(self.f_nominal)
+        ns = len(self.f_nominal)
+        fixed = np.array(
+            [s.name in analyser.iso.known_segments for s in analyser.robot.sensors], dtype=bool
+        )
+        self.adapt = np.concatenate([np.ones(len(self.rows_nominal), dtype=bool), ~fixed, ~fixed])
+        self.nominal = np.concatenate([self.rows_nominal, self.f_nominal, self.m_nominal])
         self.mean = None
-        self.var = np.zeros(n)
+        self.var = np.zeros(len(self.nominal))
         self.samples = 0
+        self._ns = ns
+
+    def thresholds(self) -> np.ndarray:
+        """Current thresholds of all signals (rows, segment forces, segment moments)."""
+        if self.mean is None:
+            return self.nominal.copy()
+        level = self.k * np.sqrt(self.var) + np.abs(self.mean)
+        return np.where(self.adapt, np.maximum(self.nominal, level), self.nominal)
 
     def update(self, est: Estimate) -> None:
-        """Learn from a sample with no collision; then set the thresholds for the next one."""
+        """Learn from one estimate's signals; then set the thresholds for the next sample."""
         if not est.valid or est.tau_residual is None:
             return
-        collision = any(c.kind != "end_effector" for c in est.contacts)
-        parts = [np.abs(est.tau_residual)]
-        if est.segment_force_norm is not None:
+        parts = [est.tau_residual]
+        if self._ns:
+            if est.segment_force_norm is None:
+                return
             parts += [est.segment_force_norm, est.segment_moment_norm]
-        x = np.concatenate(parts)
+        x = np.abs(np.concatenate(parts))
         if self.mean is None:
             self.mean = x.copy()
-        if not collision:
-            dev = x - self.mean
-            self.mean += self.alpha_mean * dev
-            self.var += self.alpha_var * (dev * dev - self.var)
-            self.samples += 1
-        level = self.k * np.sqrt(self.var) + np.abs(self.mean)
-        nr, ns = len(self.rows_nominal), len(self.f_nominal)
-        np.maximum(self.rows_nominal, level[:nr], out=self.a.iso.row_threshold)
-        if ns and len(level) > nr:
-            np.maximum(self.f_nominal, level[nr : nr + ns], out=self.a.seg_force_threshold)
-            np.maximum(self.m_nominal, level[nr + ns :], out=self.a.seg_moment_threshold)
+        dev = x - self.mean
+        if self.samples < self.warmup:
+            # plain running averages while learning: unbiased after a few samples
+            n = self.samples + 1
+            self.mean += dev / n
+            self.var += (dev * (x - self.mean) - self.var) / n
+        else:
+            learn = np.abs(dev) <= self.thresholds() - np.abs(self.mean)
+            self.mean += np.where(learn, self.alpha_mean * dev, 0.0)
+            self.var += np.where(learn, self.alpha_var * (dev * dev - self.var), 0.0)
+        self.samples += 1
+        thr = self.thresholds()
+        nr, ns = len(self.rows_nominal), self._ns
+        self.a.iso.row_threshold[:] = thr[:nr]
+        if ns:
+            self.a.seg_force_threshold[:] = thr[nr : nr + ns]
+            self.a.seg_moment_threshold[:] = thr[nr + ns :]
 
 
 class Estimator:
@@ -300,6 +326,7 @@ class Estimator:
         self._prev: Measurement | None = None
         self._lag_state = None
         self._lag_prev = None
+        self._smooth_state = None
         self._tau_full = np.zeros(robot.nv)
         self.noise = (
             NoiseTracker(self._analyser, self.config) if self.config.adaptive_thresholds else None
@@ -311,6 +338,18 @@ class Estimator:
         self._prev = None
         self._lag_state = None
         self._lag_prev = None
+        self._smooth_state = None
+        if self.noise is not None:
+            self.noise = NoiseTracker(self._analyser, self.config)
+
+    def _smooth(self, w: np.ndarray) -> np.ndarray:
+        """First-order low-pass of the compensated F/T subtree wrenches (noise reduction)."""
+        alpha = min(1.0, self.config.dt / self.config.wrench_filter_time)
+        if self._smooth_state is None:
+            self._smooth_state = w.copy()
+        else:
+            self._smooth_state += alpha * (w - self._smooth_state)
+        return self._smooth_state.copy()
 
     def _lag(self, w: np.ndarray) -> np.ndarray:
         """The observer's discrete filter applied to the (S, 6) F/T subtree wrenches."""
@@ -353,7 +392,16 @@ class Estimator:
         r = self.observer.update(t, q, v, tau_full).copy()
         if self.config.acceleration == "observer":
             qdd = pin.aba(self._model, self._aba_data, q, v, tau_full + r)
-            est = self._analyser.analyse(t, q, v, qdd, r, ft, lag=self._lag)
+            est = self._analyser.analyse(
+                t,
+                q,
+                v,
+                qdd,
+                r,
+                ft,
+                lag=self._lag,
+                smooth=self._smooth if self.config.wrench_filter_time > 0 else None,
+            )
         else:
             prev = self._prev
             self._prev = (t, q.copy(), v.copy(), None if ft is None else ft.copy())
@@ -370,6 +418,7 @@ class Estimator:
                 prev[3],
                 lag=self._lag,
                 rnea_data=self.observer.data if self._share_rnea else None,
+                smooth=self._smooth if self.config.wrench_filter_time > 0 else None,
             )
         if self.noise is not None:
             self.noise.update(est)

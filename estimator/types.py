@@ -72,6 +72,14 @@ class EstimatorConfig:
         threshold_sigma: noise multiple of the adaptive thresholds.
         threshold_mean_time: time constant of the slow mean of each signal [s].
         threshold_noise_time: time constant of the noise estimate [s].
+        threshold_warmup: learning time at start during which every sample counts as noise
+            [s]; keep the robot untouched meanwhile (the fixed thresholds apply).
+        wrench_filter_time: streaming only: time constant of a first-order low-pass on the
+            compensated F/T wrenches [s] (0 = off). Trades a lag of about this much for less
+            noise from the F/T readings and the differentiated velocities.
+        rank_tolerance: singular values of a stacked contact Jacobian below this fraction of
+            the largest count as zero (a near-singular hypothesis would amplify noise into huge
+            opposite wrenches); it sets the rank in RD = 6 Nc - rank(J).
     """
 
     dt: float = 1e-3
@@ -87,9 +95,12 @@ class EstimatorConfig:
     max_contacts: int = 8
     max_pure_moment_lever: float = 0.02
     adaptive_thresholds: bool = False
-    threshold_sigma: float = 6.0
+    threshold_sigma: float = 8.0
     threshold_mean_time: float = 0.5
     threshold_noise_time: float = 2.0
+    threshold_warmup: float = 0.3
+    rank_tolerance: float = 1e-3
+    wrench_filter_time: float = 0.0
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
 
 
