@@ -606,12 +606,15 @@ def plot_results(
             for pts, style in (
                 (true_ok, dict(s=10, facecolors="none", edgecolors="tab:blue", linewidths=0.6)),
                 (est_ok, dict(s=6, marker="x", c="tab:green", linewidths=0.6)),
-                (true_bad, dict(s=18, facecolors="none", edgecolors="tab:red", linewidths=0.9)),
-                (est_bad, dict(s=14, marker="x", c="tab:orange", linewidths=0.9)),
+                (
+                    true_bad,
+                    dict(s=18, facecolors="none", edgecolors="tab:red", linewidths=0.9, zorder=5),
+                ),
+                (est_bad, dict(s=14, marker="x", c="tab:orange", linewidths=0.9, zorder=5)),
             ):
                 if pts:
                     arr = np.asarray(pts)
-                    ax.scatter(arr[:, a], arr[:, b], zorder=3, **style)
+                    ax.scatter(arr[:, a], arr[:, b], **{"zorder": 3, **style})
             for p_t, p_e in links_bad:
                 ax.plot([p_t[a], p_e[a]], [p_t[b], p_e[b]], c="tab:red", lw=0.6, zorder=4)
             ax.set_title(title)

@@ -61,6 +61,10 @@ class _Analyser:
         self.top = [s.index for s in robot.top_sensors]
         self.root_links = {link for link, seg in robot.link_segment.items() if seg == "root"}
         self.nj = robot.nj
+        self._stack = np.zeros((len(robot.sensors), 3, 3))
+        self._stack[:, 2] = np.array(
+            [s.placement_joint.translation for s in robot.sensors]
+        ).reshape(-1, 3)
         self.sensor_offsets = np.array(
             [s.placement_joint.translation for s in robot.sensors]
         ).reshape(-1, 3)
@@ -103,11 +107,14 @@ class _Analyser:
                 )
             f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft, rnea_data)
             rot, pos = iso.joint_poses(self.sensor_joints)
-            f_w = np.einsum("sij,sj->si", rot, f_d_joint[:, :3])
-            w_d = np.empty_like(f_d_joint)
-            w_d[:, :3] = f_w
-            w_d[:, 3:] = np.einsum("sij,sj->si", rot, f_d_joint[:, 3:]) + cross_rows(pos, f_w)
-            origins = pos + np.einsum("sij,sj->si", rot, self.sensor_offsets)
+            stack = self._stack
+            stack[:, :2] = f_d_joint.reshape(-1, 2, 3)
+            turned = np.einsum("sij,skj->ski", rot, stack)  # force, moment, offset in world axes
+            f_w = turned[:, 0]
+            origins = pos + turned[:, 2]
+            w_d = np.concatenate(
+                [f_w, turned[:, 1] + np.einsum("ijk,sj,sk->si", _EPS, pos, f_w)], 1
+            )
             if smooth is not None:
                 w_d = smooth(w_d)
             w_seg = self.comp.segment_matrix @ w_d
@@ -116,13 +123,16 @@ class _Analyser:
             jt_all = iso.data.J.T  # (nv, 6) per column block: world Jacobian columns
             tau_res = tau_ext - ((jt_all @ w_d_lag[self.top].T) * self.top_masks).sum(axis=1)
             f_seg = w_seg[:, :3]
-            m_seg = w_seg[:, 3:] - cross_rows(origins, f_seg)
+            m_seg = w_seg[:, 3:] - np.einsum("ijk,sj,sk->si", _EPS, origins, f_seg)
             seg_local = np.concatenate([f_seg, m_seg], axis=1)
             est.segment_wrench_world = seg_local
-            est.segment_force_norm = np.sqrt((f_seg * f_seg).sum(axis=1))
-            est.segment_moment_norm = np.sqrt((m_seg * m_seg).sum(axis=1))
-            on_all = (est.segment_force_norm > self.seg_force_threshold) | (
-                est.segment_moment_norm > self.seg_moment_threshold
+            norms = np.sqrt(
+                np.einsum("sij,sij->si", seg_local.reshape(-1, 2, 3), seg_local.reshape(-1, 2, 3))
+            )
+            est.segment_force_norm = norms[:, 0]
+            est.segment_moment_norm = norms[:, 1]
+            on_all = (norms[:, 0] > self.seg_force_threshold) | (
+                norms[:, 1] > self.seg_moment_threshold
             )
             est.segment_active = on_all
             for i in np.flatnonzero(on_all):
@@ -162,6 +172,11 @@ class _Analyser:
             jt, rd, amb, msg = iso.joint_torque_path(
                 tau_res, iso.all_rows, range(2, robot.model.njoints), None, "root"
             )
+        elif (
+            cfg.method == "auto"
+            and not (np.abs(tau_res[iso.root_rows]) > iso.row_threshold[iso.root_rows]).any()
+        ):
+            jt, rd, amb, msg = [], 0, False, ""  # nothing on the parts no sensor sees
         elif cfg.method == "auto":
             jt, rd, amb, msg = iso.joint_torque_path(
                 tau_res,
@@ -185,7 +200,7 @@ class _Analyser:
         est.detected_links = [c.link for c in contacts]
         rows = tau_res[6:]
         est.joint_active = np.abs(rows) > iso.joint_threshold
-        est.base_active = iso.base_active(tau_res)
+        est.base_active = bool((np.abs(tau_res[:6]) > iso.base_threshold).any())
         chain_of = robot.joint_chain
         on = np.zeros(len(self.chain_names), dtype=bool)
         on[self.chain_index[2:][est.joint_active]] = True
@@ -194,6 +209,11 @@ class _Analyser:
         est.chains_active = dict(zip(self.chain_names, on.tolist(), strict=True))
         del chain_of
         return est
+
+
+_EPS = np.zeros((3, 3, 3))
+_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
+_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
 
 
 def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -35,8 +35,9 @@ Output (``--out estimates.json``): ``{"robot", "layout", "method", "dt", "gain",
 about the point, world axes) [N, N m], ``detected_links``, ``rank_deficit``, ``ambiguous``,
 ``message``) plus ``index`` and ``time_ms``; with ``--detected-only`` only detected samples.
 ``summary`` has ``samples``, ``valid_samples``, ``detected_samples``, ``first_detection_t``,
-``detected_links`` (link -> number of samples), ``mean_time_ms``, ``median_time_ms``,
-``p99_time_ms``, ``max_time_ms`` (``Estimator.step`` only). Non-finite numbers are written as null.
+``detected_links`` (link -> number of samples), ``first_detection_t_by_link``,
+``mean_time_ms``, ``median_time_ms``, ``p99_time_ms``, ``max_time_ms`` (``Estimator.step`` only).
+Non-finite numbers are written as null.
 
 Example:
     python -m estimator.replay run.npz --robot talos --out estimates.json --gain 500
@@ -279,9 +280,11 @@ def replay(
 def summarize(estimates, times: list[float]) -> dict:
     """The ``summary`` block of the output."""
     links: dict[str, int] = {}
+    first: dict[str, float] = {}
     for e in estimates:
         for link in set(e.detected_links):
             links[link] = links.get(link, 0) + 1
+            first.setdefault(link, float(e.t))
     detected = [e for e in estimates if e.valid and e.detected]
     arr = np.asarray(times) if times else np.zeros(1)
     return {
@@ -290,6 +293,7 @@ def summarize(estimates, times: list[float]) -> dict:
         "detected_samples": len(detected),
         "first_detection_t": float(detected[0].t) if detected else None,
         "detected_links": dict(sorted(links.items(), key=lambda kv: -kv[1])),
+        "first_detection_t_by_link": first,
         "mean_time_ms": float(arr.mean()),
         "median_time_ms": float(np.median(arr)),
         "p99_time_ms": float(np.percentile(arr, 99)),
