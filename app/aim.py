@@ -58,3 +58,18 @@ def project_to_pixel(camera, point_world) -> tuple[float, float] | None:
     h, w = camera.image_height, camera.image_width
     f = 0.5 * h / np.tan(0.5 * camera.fov)
     return (w / 2 + f * p_cam[0] / p_cam[2], h / 2 + f * p_cam[1] / p_cam[2])
+
+
+def visible_pixel(robot_info, frame, camera, link: str) -> tuple[float, float] | None:
+    """Pixel where `camera` sees a surface point of `link` first (no other link in front)."""
+    meshes = _meshes(robot_info)
+    c = link_center_world(robot_info, frame, link)
+    eye = np.asarray(camera.position, float)
+    offsets = [np.zeros(3)] + [np.random.default_rng(i).normal(0, 0.04, 3) for i in range(20)]
+    for off in offsets:
+        target = c + off
+        d = (target - eye) / np.linalg.norm(target - eye)
+        hit_link, hit = pick(meshes, frame.link_poses_world, eye, d)
+        if hit_link == link:
+            return project_to_pixel(camera, hit)
+    return None

@@ -35,6 +35,13 @@ def _soak(args) -> int:
     return 0 if report.passed else 1
 
 
+def _screenshot(args) -> int:
+    from app.screenshot import live_screenshot
+
+    print("wrote", live_screenshot(args.out, link=args.link))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m app",
@@ -60,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--minutes", type=float, default=30.0)
     s.add_argument("--robot", default="talos")
     s.add_argument("--port", type=int, default=8090)
+    sh = sub.add_parser("screenshot", help="screenshot of the live app after clicking a link")
+    sh.add_argument("out", help="output .png")
+    sh.add_argument("--link", default="torso_2_link")
     return p
 
 
@@ -69,4 +79,6 @@ def main(argv: list[str] | None = None) -> int:
         return _export(args)
     if args.command == "soak":
         return _soak(args)
+    if args.command == "screenshot":
+        return _screenshot(args)
     return _serve(args)

@@ -29,6 +29,7 @@ def export_scenario(
     fps: float = 30.0,
     speed: float = 0.25,
     tail_s: float = 0.0,
+    duration_s: float | None = None,
 ) -> tuple[str, str]:
     """Render a scenario file into a standalone HTML demo.
 
@@ -38,11 +39,13 @@ def export_scenario(
         fps: frames per second of the playback.
         speed: playback speed (simulated seconds per playback second; 0.25 = 4x slow motion).
         tail_s: extra simulated time after the scenario's duration [s].
+        duration_s: simulate only this long instead of the scenario's duration [s].
 
     Returns:
         (absolute output path, short summary).
     """
     sc = load_scenario(scene_path)
+    total_s = (sc.duration if duration_s is None else float(duration_s)) + tail_s
     t0 = time.perf_counter()
     server = viser.ViserServer(host="127.0.0.1", port=random.randint(20000, 60000), verbose=False)
     try:
@@ -66,9 +69,7 @@ def export_scenario(
             state["frames"] += 1
             state["last"] = frame
 
-        run_offline(
-            BackendConfig(scenario=str(scene_path)), sc.duration + tail_s, fps / speed, on_frame
-        )
+        run_offline(BackendConfig(scenario=str(scene_path)), total_s, fps / speed, on_frame)
         html = state["rec"].as_html()
     finally:
         server.stop()
@@ -77,7 +78,7 @@ def export_scenario(
         fh.write(html)
     last = state["last"]
     summary = (
-        f"{state['frames']} frames over {sc.duration + tail_s:.2f} s simulated, "
+        f"{state['frames']} frames over {total_s:.2f} s simulated, "
         f"played at {speed:g}x, "
         f"{len(html) / 1e6:.1f} MB, rendered in {time.perf_counter() - t0:.0f} s; "
         f"robot fell: {bool(last.fallen) if last else '?'}"
