@@ -26,10 +26,13 @@ effector by an "end_effector" estimate on its link, and every matched force is w
 ``force_tol`` (relative to the true force's norm).
 
 Rank deficit: ``by_rank_deficit`` groups cases by the rank deficit of the problem the true
-contacts pose. For ``jt``: RD = 6 Nc - rank([J_1; ...; J_Nc]) with one 6-D world Jacobian block
-per true contact (computed here by SVD and compared with ``StaticIsolator.true_rank_deficit``,
-disagreements in ``meta.rd_mismatches``). For ``ft``: ``StaticIsolator.true_rank_deficit`` of the
-"auto" configuration (per sensor segment; root rows for the parts no sensor sees).
+contacts pose. For ``jt``: the exact RD = 6 Nc - rank([J_1; ...; J_Nc]) with one 6-D world
+Jacobian block per true contact (SVD here, singular values below 1e-9 of the largest count as
+zero). For ``ft``: ``StaticIsolator.true_rank_deficit`` of the "auto" configuration (per sensor
+segment; root rows for the parts no sensor sees). ``by_rank_deficit_library`` groups by
+``StaticIsolator.true_rank_deficit`` for both methods, i.e. with the estimator's own numerical
+rank tolerance, which may call a badly conditioned but exactly solvable case deficient; the cases
+where the two disagree for ``jt`` are in ``meta.rd_mismatches``.
 
 Usage:
     python -m estimator.ideal single --robot talos --n 3000 --seed 0 --method both \
@@ -105,6 +108,7 @@ class _Case:
     index: int
     contacts: list[SampledContact]
     rd: dict[str, int]
+    rd_lib: dict[str, int]
     sensed: bool
     outcomes: dict[str, _Outcome] = field(default_factory=dict)
 
@@ -309,10 +313,12 @@ def summarize(cases: list[_Case], method: str, max_failures: int = 50) -> dict:
     frc = [m.force_error_rel for o in outs for m in o.matches if m.found]
     times = [o.time_ms for o in outs]
     by_rd: dict[str, dict[str, int]] = {}
+    by_rd_lib: dict[str, dict[str, int]] = {}
     for c, o in zip(cases, outs, strict=True):
-        slot = by_rd.setdefault(str(c.rd[method]), {"count": 0, "success": 0})
-        slot["count"] += 1
-        slot["success"] += int(o.success)
+        for table, rd in ((by_rd, c.rd[method]), (by_rd_lib, c.rd_lib[method])):
+            slot = table.setdefault(str(rd), {"count": 0, "success": 0})
+            slot["count"] += 1
+            slot["success"] += int(o.success)
     n = len(cases)
     success = sum(o.success for o in outs)
     failures = []
@@ -326,6 +332,7 @@ def summarize(cases: list[_Case], method: str, max_failures: int = 50) -> dict:
                 "estimated_links": o.est_links,
                 "estimated_kinds": o.est_kinds,
                 "rank_deficit": c.rd[method],
+                "rank_deficit_library": c.rd_lib[method],
                 "estimated_rank_deficit": o.est_rank_deficit,
                 "position_errors_m": [m.position_error if m.found else None for m in o.matches],
                 "ambiguous": o.ambiguous,
@@ -341,6 +348,7 @@ def summarize(cases: list[_Case], method: str, max_failures: int = 50) -> dict:
         "mean_position_error_m": float(np.mean(pos)) if pos else None,
         "max_force_error_rel": _nanmax(frc),
         "by_rank_deficit": dict(sorted(by_rd.items(), key=lambda kv: int(kv[0]))),
+        "by_rank_deficit_library": dict(sorted(by_rd_lib.items(), key=lambda kv: int(kv[0]))),
         "mean_time_ms": float(np.mean(times)) if times else 0.0,
         "max_time_ms": float(np.max(times)) if times else 0.0,
         "max_position_error_rd0_m": _nanmax(pos_rd0),
@@ -435,15 +443,17 @@ def run_ideal(
         tau_ext = generalized_force(robot, data, q, contacts)
         ft = static_readings(robot, comp, data, q, contacts) if comp is not None else None
         links = [c.link for c in contacts]
+        rd_lib = {m: int(iso.true_rank_deficit(q, links)) for m, iso in isolators.items()}
         rd = {"jt": joint_torque_rank_deficit(robot, data, q, contacts)}
-        if "ft" in isolators:
-            rd["ft"] = int(isolators["ft"].true_rank_deficit(q, links))
-        if "jt" in isolators and int(isolators["jt"].true_rank_deficit(q, links)) != rd["jt"]:
+        if "ft" in rd_lib:
+            rd["ft"] = rd_lib["ft"]
+        if "jt" in rd_lib and rd_lib["jt"] != rd["jt"]:
             rd_mismatches.append(i)
         case = _Case(
             index=i,
             contacts=contacts,
             rd=rd,
+            rd_lib=rd_lib,
             sensed=all(seg[c.link] != "root" for c in contacts if not c.end_effector),
         )
         pin.forwardKinematics(robot.model, data, q)
@@ -471,7 +481,7 @@ def run_ideal(
             "force_tol_rel": force_tol,
             "wall_time_s": wall,
             "isolation_time_s": t_iso / 1e3,
-            # cases where StaticIsolator.true_rank_deficit (jt) disagrees with the SVD above
+            # cases where StaticIsolator.true_rank_deficit (jt) disagrees with the exact SVD RD
             "rd_mismatches": len(rd_mismatches),
             "rd_mismatch_cases": rd_mismatches[:50],
         }
@@ -520,6 +530,10 @@ def format_table(result: dict) -> str:
         r = result[m]
         parts = [f"RD {k}: {v['success']}/{v['count']}" for k, v in r["by_rank_deficit"].items()]
         lines.append(f"{m} by rank deficit: " + ", ".join(parts))
+        if r["by_rank_deficit_library"] != r["by_rank_deficit"]:
+            lib = r["by_rank_deficit_library"].items()
+            parts = [f"RD {k}: {v['success']}/{v['count']}" for k, v in lib]
+            lines.append(f"{m} by rank deficit (estimator's rank tolerance): " + ", ".join(parts))
         if m == "ft":
             rate = r["sensed_success_rate"]
             lines.append(

@@ -138,10 +138,24 @@ class _Analyser:
             for i in np.flatnonzero(on_all):
                 s = robot.sensors[i]
                 sensed.add(s.name)
-                if cfg.method == "ft" or s.name in iso.known_segments:
+                if s.name in iso.known_segments:
                     contacts.append(iso.ft_segment_contact(s.name, seg_local[i], origins[i]))
                     continue
                 children = [(robot.sensors[c].joint_id, w_d_lag[c]) for c in self.children[i]]
+                if cfg.method == "ft":
+                    # the paper's F/T path: one contact per segment; the joint torques inside
+                    # the segment only check that assumption
+                    single = iso.ft_segment_contact(s.name, seg_local[i], origins[i])
+                    if single.isolated and not iso.segment_consistent(
+                        s.name, single.body_joint, w_seg_lag[i], tau_ext, children
+                    ):
+                        seg_amb = True
+                        seg_msgs.append(
+                            f"joint torques inside segment {s.name} disagree with a single "
+                            "contact (several contacts? use method 'auto')"
+                        )
+                    contacts.append(single)
+                    continue
                 _, inner_active = iso.segment_internal(s.name, tau_ext, children)
                 leaves = iso.leaves(inner_active)
                 hint = leaves[0] if len(leaves) == 1 else (s.joint_id if not leaves else None)
@@ -195,7 +209,11 @@ class _Analyser:
         est.contacts = contacts
         est.rank_deficit = rd + seg_rd
         est.ambiguous = amb or seg_amb or any(not c.isolated for c in contacts)
-        est.message = "; ".join(m for m in [msg, *seg_msgs] if m)
+        notes = [msg, *seg_msgs]
+        for c in contacts:
+            if not c.isolated and c.segment != "root" and c.kind == "unisolated":
+                notes.append(f"segment {c.segment}: the line of action meets no surface")
+        est.message = "; ".join(m for m in notes if m)
         est.detected = bool(contacts)
         est.detected_links = [c.link for c in contacts]
         rows = tau_res[6:]

@@ -186,3 +186,37 @@ def test_streaming_joint_torque_path_converges_to_the_push(talos_none):
     assert len(e.contacts) == 1
     assert np.linalg.norm(e.contacts[0].point_world - truth) < 5e-3
     assert np.linalg.norm(e.contacts[0].wrench_world[:3] - f_world) < 0.02 * np.linalg.norm(f_world)
+
+
+def test_two_contacts_in_one_sensor_segment_are_separated_by_auto_and_flagged_by_ft(talos_paper):
+    robot = talos_paper
+    rng = np.random.default_rng(21)
+    sampler = SurfaceSampler(robot)
+    comp = LoadCompensator(robot)
+    data = robot.model.createData()
+    ft_iso = StaticIsolator(robot, EstimatorConfig(method="ft", **EXACT))
+    auto_iso = StaticIsolator(robot, EstimatorConfig(method="auto", **EXACT))
+    separated = 0
+    for _ in range(5):
+        q = random_configuration(robot, rng)
+        sampler.set_configuration(q)
+        a = sampler.sample(rng, links={"arm_left_1_link"})
+        b = sampler.sample(rng, links={"arm_left_7_link"})
+        assert robot.link_segment[a.link] == robot.link_segment[b.link] == "left_shoulder"
+        tau = generalized_force(robot, data, q, [a, b])
+        ft = static_readings(robot, comp, data, q, [a, b])
+        flagged = ft_iso(q, tau, ft)
+        assert flagged.ambiguous and flagged.message
+        est = auto_iso(q, tau, ft)
+        if auto_iso.true_rank_deficit(q, [a.link, b.link]) == 0:
+            got = sorted(
+                np.linalg.norm(c.point_world - t.point_world)
+                for t in (a, b)
+                for c in est.contacts
+                if c.isolated
+            )
+            assert len(est.contacts) == 2 and got[1] <= 1e-6
+            separated += 1
+        else:
+            assert est.ambiguous
+    assert separated >= 1
