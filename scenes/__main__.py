@@ -41,7 +41,11 @@ def main(argv: list[str] | None = None) -> int:
         except ScenarioError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        rep = run_scenario(sc, trace=args.trace)
+        try:
+            rep = run_scenario(sc, trace=args.trace)
+        except ScenarioError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         print(format_report(rep), flush=True)
         reports.append(rep)
     if len(reports) > 1:

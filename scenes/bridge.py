@@ -123,18 +123,45 @@ class ChannelNoise:
 class NoiseConfig:
     """Seeded corruption per channel: q [rad, m], v [rad/s, m/s], tau [N m], ft [N, N m].
 
-    The base quaternion is perturbed by a small rotation of std ``q.std`` [rad] and kept unit.
+    ``v`` covers the whole velocity unless ``base_twist`` is given (then ``base_twist`` covers
+    v[:6] and ``v`` the joint velocities); ``ft`` covers the whole wrench unless ``ft_force`` /
+    ``ft_torque`` are given for their half. The base quaternion is perturbed by a small rotation
+    of std ``q.std`` [rad] and kept unit.
     """
 
     q: ChannelNoise = field(default_factory=ChannelNoise)
     v: ChannelNoise = field(default_factory=ChannelNoise)
     tau: ChannelNoise = field(default_factory=ChannelNoise)
     ft: ChannelNoise = field(default_factory=ChannelNoise)
+    base_twist: ChannelNoise | None = None
+    ft_force: ChannelNoise | None = None
+    ft_torque: ChannelNoise | None = None
     seed: int = 0
 
     @property
     def active(self) -> bool:
-        return self.q.active or self.v.active or self.tau.active or self.ft.active
+        parts = [self.q, self.v, self.tau, self.ft, self.base_twist, self.ft_force, self.ft_torque]
+        return any(p is not None and p.active for p in parts)
+
+    @classmethod
+    def realistic(cls, scale: float = 1.0, seed: int = 0) -> NoiseConfig:
+        """Sensor noise of a torque-controlled humanoid, standard deviations times ``scale``.
+
+        Encoders 1e-5 rad, joint velocities 1e-3 rad/s, base twist clean (a state estimator's
+        output is smooth), joint torques 0.5 N m, F/T 1 N / 0.05 N m (the figures of the
+        estimator's noise study).
+        """
+        k = float(scale)
+        return cls(
+            q=ChannelNoise(std=1e-5 * k),
+            v=ChannelNoise(std=1e-3 * k),
+            base_twist=ChannelNoise(),
+            tau=ChannelNoise(std=0.5 * k),
+            ft=ChannelNoise(),
+            ft_force=ChannelNoise(std=1.0 * k),
+            ft_torque=ChannelNoise(std=0.05 * k),
+            seed=seed,
+        )
 
 
 class NoiseModel:
@@ -145,31 +172,45 @@ class NoiseModel:
     def __init__(self, config: NoiseConfig) -> None:
         self.config = config
         self.rng = np.random.default_rng(config.seed)
-        self.buffers: dict[str, list[np.ndarray]] = {c: [] for c in self.CHANNELS}
+        self.buffers: dict[str, list[np.ndarray]] = {}
+
+    def _parts(self, channel: str):
+        """(buffer key, index into the flat value, ChannelNoise) of each part of a channel."""
+        c = self.config
+        if channel == "v" and c.base_twist is not None:
+            return [("v_base", np.s_[:6], c.base_twist), ("v_joints", np.s_[6:], c.v)]
+        if channel == "ft" and (c.ft_force is not None or c.ft_torque is not None):
+            return [
+                ("ft_force", np.s_[:, :3], c.ft_force if c.ft_force is not None else c.ft),
+                ("ft_torque", np.s_[:, 3:], c.ft_torque if c.ft_torque is not None else c.ft),
+            ]
+        return [(channel, np.s_[...], getattr(c, channel))]
 
     def apply(self, channel: str, clean: np.ndarray | None) -> np.ndarray | None:
         """Corrupted copy of one channel's clean value (call once per tick per channel)."""
         if clean is None:
             return None
-        cfg: ChannelNoise = getattr(self.config, channel)
-        if not cfg.active:
-            return clean
-        buf = self.buffers[channel]
-        buf.append(np.array(clean, dtype=float))
-        if len(buf) > cfg.delay + 1:
-            buf.pop(0)
-        x = buf[0].copy()
-        if channel == "q":
-            noise = cfg.std * self.rng.standard_normal(x.shape[0] - 1) if cfg.std else None
-            x[:3] += cfg.bias + (noise[:3] if noise is not None else 0.0)
-            x[7:] += cfg.bias + (noise[6:] if noise is not None else 0.0)
-            if noise is not None:
-                x[3:7] = _perturb_quat_xyzw(x[3:7], noise[3:6])
-        else:
-            x += cfg.bias
-            if cfg.std:
-                x += cfg.std * self.rng.standard_normal(x.shape)
-        return x
+        out = np.array(clean, dtype=float)
+        for key, idx, cfg in self._parts(channel):
+            if not cfg.active:
+                continue
+            buf = self.buffers.setdefault(key, [])
+            buf.append(np.array(clean[idx], dtype=float))
+            if len(buf) > cfg.delay + 1:
+                buf.pop(0)
+            x = buf[0].copy()
+            if channel == "q":
+                noise = cfg.std * self.rng.standard_normal(x.shape[0] - 1) if cfg.std else None
+                x[:3] += cfg.bias + (noise[:3] if noise is not None else 0.0)
+                x[7:] += cfg.bias + (noise[6:] if noise is not None else 0.0)
+                if noise is not None:
+                    x[3:7] = _perturb_quat_xyzw(x[3:7], noise[3:6])
+            else:
+                x += cfg.bias
+                if cfg.std:
+                    x += cfg.std * self.rng.standard_normal(x.shape)
+            out[idx] = x
+        return out
 
 
 def _perturb_quat_xyzw(q_xyzw: np.ndarray, rotvec: np.ndarray) -> np.ndarray:

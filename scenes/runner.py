@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .pushes import Push
-from .scenario import EVENT_TOLERANCE_KEYS, Scenario, load_scenario
+from .scenario import EVENT_TOLERANCE_KEYS, Scenario, ScenarioError, load_scenario
 from .simulation import Simulation
 
 GRACE_S = 0.05  # [s] after an event during which detections are not false alarms
@@ -130,6 +130,7 @@ def run_scenario(
     obs_rel = 0.0
     false_alarms = 0
     false_alarm_ticks = 0
+    false_alarm_at: list[dict] = []
     alarm_prev = False
     last_active = -math.inf
     history: list[tuple[float, dict]] = []
@@ -139,7 +140,11 @@ def run_scenario(
         t_next = sim.time
         while pending and pending[0].start <= t_next + 1e-9:
             pe = pending.pop(0)
-            sim.add_push(_make_push(sim, pe))
+            try:
+                sim.add_push(_make_push(sim, pe))
+            except ValueError as exc:
+                i = sc.pushes.index(pe)
+                raise ScenarioError(f"{sc.path}: key 'push[{i}]' ({pe.name}): {exc}") from None
         sim.step()
         ticks += 1
         m = sim.measurement()
@@ -204,6 +209,10 @@ def run_scenario(
                 false_alarm_ticks += 1
                 if not alarm_prev:
                     false_alarms += 1
+                    if len(false_alarm_at) < 10:
+                        false_alarm_at.append(
+                            {"t": t, "links": sorted({c.link for c in unexpected})}
+                        )
         alarm_prev = alarm
         if not active:
             continue
@@ -292,6 +301,7 @@ def run_scenario(
         "wall_time_s": wall,
         "false_alarms": false_alarms,
         "false_alarm_ticks": false_alarm_ticks,
+        "false_alarm_onsets": false_alarm_at,
         "observer_rel_error": obs_rel,
         "fallen": bool(sim.fallen),
         "sim_events": [{"t": t, "kind": k, "detail": d} for t, k, d in sim.events],

@@ -6,6 +6,7 @@ choices.
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -96,8 +97,9 @@ IMPACTOR_KEYS = (
     "tolerances",
 )
 TABLE_KEYS = ("name", "center", "size", "top", "press", "tolerances")
-NOISE_CHANNELS = ("q", "v", "tau", "ft")
+NOISE_CHANNELS = ("q", "v", "tau", "ft", "base_twist", "ft_force", "ft_torque")
 NOISE_KEYS = ("std", "bias", "delay_ms")
+NOISE_PRESETS = ("realistic",)
 SENSOR_KEYS = ("name", "link", "position", "rpy")
 
 
@@ -341,9 +343,19 @@ def parse_scenario(raw: dict, ctx: _Ctx, duration_override: float | None = None)
     noise_raw = raw.get("noise", {})
     if not isinstance(noise_raw, dict):
         raise ctx.err("noise", "must be a table")
-    ctx.check_keys(noise_raw, NOISE_CHANNELS, "noise.")
+    ctx.check_keys(noise_raw, NOISE_CHANNELS + ("preset", "scale"), "noise.")
     chans = {}
+    base_noise = NoiseConfig(seed=seed)
+    if "preset" in noise_raw:
+        ctx.choice(noise_raw, "preset", "noise.", NOISE_PRESETS)
+        base_noise = NoiseConfig.realistic(
+            ctx.number(noise_raw, "scale", "noise.", 1.0, nonneg=True), seed=seed
+        )
+    elif "scale" in noise_raw:
+        raise ctx.err("noise.scale", "needs noise.preset; valid presets: realistic")
     for ch, tab in noise_raw.items():
+        if ch in ("preset", "scale"):
+            continue
         where = f"noise.{ch}."
         if not isinstance(tab, dict):
             raise ctx.err(f"noise.{ch}", "must be a table {std, bias, delay_ms}")
@@ -353,7 +365,7 @@ def parse_scenario(raw: dict, ctx: _Ctx, duration_override: float | None = None)
             bias=ctx.number(tab, "bias", where, 0.0),
             delay=int(round(ctx.number(tab, "delay_ms", where, 0.0, nonneg=True) * 1e-3 / dt)),
         )
-    noise = NoiseConfig(**chans, seed=seed)
+    noise = dataclasses.replace(base_noise, **chans)
 
     event_tol: dict = {}
     names: set[str] = set()

@@ -10,6 +10,7 @@ tick.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -222,9 +223,7 @@ class Simulation:
         self._truth = None
         self._z0 = float(d.xpos[self.built.base_body][2])
         noise = self.config.noise
-        self._noise = NoiseModel(
-            NoiseConfig(q=noise.q, v=noise.v, tau=noise.tau, ft=noise.ft, seed=self.config.seed)
-        )
+        self._noise = NoiseModel(dataclasses.replace(noise, seed=self.config.seed))
         settle = self.config.settle if self.config.mode == "standing" else 0.0
         motion = self.controller.motion
         self.controller.motion = MotionConfig()
@@ -312,6 +311,24 @@ class Simulation:
             force=np.asarray(push.force_world, dtype=float),
         )
         return pid
+
+    def update_push(self, pid: int, *, force_world=None, point_world=None) -> None:
+        """Change a running push's peak force (same axes as before) and/or its point.
+
+        Args:
+            force_world: (3,) new peak force [N] (world or link axes, as the push was created).
+            point_world: (3,) new application point in world [m], re-anchored on the link now.
+
+        Raises:
+            KeyError: unknown or finished push id.
+        """
+        ap = self.pushes[pid]
+        if force_world is not None:
+            ap.force = np.asarray(force_world, dtype=float).copy()
+        if point_world is not None:
+            d = self.data
+            R = d.xmat[ap.body].reshape(3, 3)
+            ap.point_link = R.T @ (np.asarray(point_world, dtype=float) - d.xpos[ap.body])
 
     def remove_push(self, pid: int) -> None:
         """Stop and forget a push (unknown ids are ignored)."""
@@ -527,7 +544,10 @@ class Simulation:
             if iv is not None:
                 best = min(best, iv[0])
         if not math.isfinite(best):
-            raise ValueError(f"a line along {tuple(u)} through {tuple(c)} misses link {link!r}")
+            raise ValueError(
+                f"a line along ({u[0]:.3f}, {u[1]:.3f}, {u[2]:.3f}) through the geometry centre "
+                f"of {link!r} misses it"
+            )
         point = c + best * u
         for p in self.robot.collision.pieces:
             if p.link == link:
@@ -535,7 +555,8 @@ class Simulation:
             o_p, _ = self._to_piece(p, point, u)
             if point_inside_piece(p, o_p, 1e-3):
                 raise ValueError(
-                    f"the surface point {tuple(np.round(point, 4))} of {link!r} lies inside "
+                    f"the surface point ({point[0]:.4f}, {point[1]:.4f}, {point[2]:.4f}) of "
+                    f"{link!r} lies inside "
                     f"{p.link!r}; choose another offset or direction"
                 )
         del d
