@@ -96,7 +96,7 @@ def test_replayed_simulation_detects_and_locates_the_push_by_joint_torques(
     out = tmp_path / "est.json"
     proc = subprocess.run(
         [sys.executable, "-m", "estimator.replay", str(path), "--robot", "talos"]
-        + ["--out", str(out), "--method", "jt", "--gain", "500"],
+        + ["--out", str(out), "--method", "jt", "--gain", "500", "--acceleration", "observer"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -120,10 +120,14 @@ def test_replayed_simulation_detects_and_locates_the_push_by_joint_torques(
         assert np.linalg.norm(np.array(s["contacts"][0]["point_world"]) - truth) <= 1e-3
 
 
-def test_replay_with_ft_readings_isolates_on_the_contacted_link(talos_paper, pushed, tmp_path):
+@pytest.mark.parametrize("acceleration", ["observer", "finite_difference"])
+def test_replay_with_ft_readings_isolates_on_the_contacted_link(
+    talos_paper, pushed, tmp_path, acceleration
+):
     traj, ft, link, *_ = pushed
     log = load_log(_save(tmp_path / "log.npz", talos_paper, traj, ft), talos_paper)
-    _, estimates, times = replay(log, talos_paper, EstimatorConfig(method="auto"))
+    config = EstimatorConfig(method="auto", acceleration=acceleration)
+    _, estimates, times = replay(log, talos_paper, config)
     assert len(times) == 300
     assert not any(e.detected for e in estimates[:ONSET])
     late = estimates[ONSET + 30 :]
@@ -145,7 +149,8 @@ def test_non_finite_sample_is_marked_invalid_and_replay_continues(tmp_path, talo
         layout="paper",
     )
     out = tmp_path / "e.json"
-    assert run_cli(main, [str(path), "--out", str(out), "--method", "jt"]) == 0
+    argv = [str(path), "--out", str(out), "--method", "jt", "--acceleration", "observer"]
+    assert run_cli(main, argv) == 0
     res = json.loads(out.read_text())
     assert res["summary"]["valid_samples"] == 299
     assert res["samples"][150]["valid"] is False
