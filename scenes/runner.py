@@ -8,7 +8,9 @@ Scores (per event, over the ticks where its true contact acts):
     link_est / link_accuracy: most frequent estimated link matched to the event, and the
         fraction of settled ticks whose matched contact is on the true rigid body.
     position_error_m / _p95_m: median / 95th percentile distance from the matched estimated
-        point to the true point (force-weighted centroid of the event's contacts).
+        point to the true point (force-weighted centroid of the event's contacts in the F/T segment
+        that carries most of its force: a gripper on a table touches with several fingertips
+        and the wrist sensor sees their resultant).
     force_error_rel: median |F_est - F_true| / |F_true| over the settled window.
     peak_force_error_rel: relative error of the largest |F| over the event.
 "Settled" means at least ``settle_window_ms`` after the event's first contact and a true force
@@ -175,9 +177,14 @@ def run_scenario(
                 if name is not None:
                     groups.setdefault(name, []).append(c)
             for name, cs in groups.items():
-                agg = _aggregate(cs)
-                if agg is not None:
-                    active[name] = agg
+                # one F/T segment per event (a sensor sees only the resultant of its
+                # segment's contacts): the one carrying the largest force
+                per_seg: dict[str, list] = {}
+                for c in cs:
+                    per_seg.setdefault(robot.link_segment.get(c.link, ""), []).append(c)
+                aggs = [a for a in map(_aggregate, per_seg.values()) if a is not None]
+                if aggs:
+                    active[name] = max(aggs, key=lambda a: float(np.linalg.norm(a[2])))
         else:
             for link, p, f, name, _ in tick[6]:
                 if name in events and float(np.linalg.norm(f)) > 0:

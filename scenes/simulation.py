@@ -134,6 +134,9 @@ class Simulation:
         self._ft_idx = np.concatenate(s_idx) if s_idx else np.zeros(0, dtype=int)
         self._link_of_body = {b: n for n, b in self.built.body.items()}
         self._qfrc_tmp = np.zeros(self.model.nv)
+        self._need_rne = (
+            config.balance and config.mode == "standing" and len(self.robot.sensors) == 0
+        )
         self.reset()
 
     # ------------------------------------------------------------------ setup
@@ -264,6 +267,8 @@ class Simulation:
         d.ctrl[:] = tau
         applied = self._apply_pushes(t) if self.pushes else ()
         mujoco.mj_step2(m, d)
+        if self._need_rne:  # the balance reads cfrc_ext, which only force sensors trigger
+            mujoco.mj_rnePostConstraint(m, d)
         if record:
             ft = d.sensordata[self._ft_idx].reshape(-1, 6)
             self._tick = (t, q, v, tau, ft, R, applied)

@@ -1,0 +1,113 @@
+"""Simulation behaviour: standing, push survival, falls, push bookkeeping, noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scenes import ChannelNoise, MotionConfig, NoiseConfig, Push, SimConfig, Simulation
+
+
+def _push_and_watch(sim, link, force, seconds=1.5):
+    point = sim.surface_point(link, force)
+    sim.add_push(Push(link=link, point_world=tuple(point), force_world=force, duration=0.5))
+    sim.step(int(seconds / sim.dt))
+    return sim.fallen
+
+
+@pytest.mark.parametrize(
+    ("link", "force"),
+    [
+        ("torso_2_link", (0.0, 100.0, 0.0)),
+        ("torso_2_link", (-100.0, 0.0, 0.0)),
+        ("arm_left_4_link", (-100.0, 0.0, 0.0)),
+        ("leg_left_4_link", (-50.0, 0.0, 0.0)),
+        ("leg_right_3_link", (0.0, 50.0, 0.0)),
+    ],
+)
+def test_talos_survives_half_second_pushes(link, force):
+    sim = Simulation(SimConfig(robot="talos", sensors="none"))
+    assert not _push_and_watch(sim, link, force)
+
+
+def test_standing_still_does_not_drift_or_sway():
+    for robot in ("talos", "g1"):
+        sim = Simulation(SimConfig(robot=robot, sensors="none"))
+        p0 = sim.data.xpos[sim.built.base_body].copy()
+        sim.step(2000)
+        assert not sim.fallen
+        assert np.linalg.norm(sim.data.xpos[sim.built.base_body] - p0) < 0.005
+        assert np.abs(sim.data.qvel[: sim.built.nv_robot]).max() < 0.05
+
+
+def test_a_fall_is_an_event_and_the_run_goes_on():
+    sim = Simulation(SimConfig(robot="talos", sensors="distal"))
+    sim.add_push(Push(link="torso_2_link", point_link=(0, 0, 0), force_world=(400, 0, 0)))
+    sim.step(2500)
+    assert sim.fallen
+    kinds = [k for _, k, _ in sim.events]
+    assert "fall" in kinds
+    m = sim.measurement()
+    assert np.all(np.isfinite(m.q)) and np.all(np.isfinite(m.ft))
+
+
+def test_update_push_keeps_the_id_and_changes_the_force():
+    sim = Simulation(SimConfig(robot="talos", mode="floating", sensors="none"))
+    pid = sim.add_push(
+        Push(link="base_link", point_link=(0, 0, 0), force_world=(5, 0, 0), profile="hold")
+    )
+    sim.step()
+    sim.update_push(pid, force_world=(0, 7, 0))
+    sim.step()
+    (c,) = [c for c in sim.truth().contacts if c.kind == "push"]
+    np.testing.assert_allclose(c.wrench_world[:3], (0, 7, 0))
+    sim.remove_push(pid)
+    sim.step()
+    assert not [c for c in sim.truth().contacts if c.kind == "push"]
+    with pytest.raises(KeyError):
+        sim.update_push(pid, force_world=(1, 0, 0))
+
+
+def test_noise_is_seeded_split_by_channel_and_delayed():
+    noise = NoiseConfig(
+        v=ChannelNoise(std=1e-3),
+        base_twist=ChannelNoise(),
+        ft_force=ChannelNoise(std=1.0),
+        ft_torque=ChannelNoise(delay=2),
+        tau=ChannelNoise(bias=0.5),
+    )
+    runs = []
+    for _ in range(2):
+        sim = Simulation(SimConfig(robot="talos", sensors="distal", noise=noise, seed=4))
+        out = []
+        for _ in range(4):
+            sim.step()
+            out.append((sim.measurement(), sim.measurement(noise=False)))
+        runs.append(out)
+    (m1, c1), (m2, _) = runs[0][-1], runs[1][-1]
+    np.testing.assert_array_equal(m1.v, m2.v)  # same seed, same noise
+    np.testing.assert_array_equal(m1.v[:6], c1.v[:6])  # clean base twist
+    assert 1e-5 < np.abs(m1.v[6:] - c1.v[6:]).max() < 1e-2
+    np.testing.assert_allclose(m1.tau - c1.tau, 0.5)
+    assert np.abs(m1.ft[:, :3] - c1.ft[:, :3]).max() > 0.01
+    clean_two_ticks_ago = runs[0][1][1]
+    np.testing.assert_array_equal(m1.ft[:, 3:], clean_two_ticks_ago.ft[:, 3:])
+    np.testing.assert_allclose(np.linalg.norm(m1.q[3:7]), 1.0)
+
+
+def test_realistic_preset_scales():
+    n = NoiseConfig.realistic(2.0)
+    assert n.tau.std == pytest.approx(1.0) and n.ft_force.std == pytest.approx(2.0)
+    assert not n.base_twist.active and n.active
+
+
+def test_wave_motion_moves_the_arms_and_keeps_standing():
+    sim = Simulation(
+        SimConfig(robot="talos", sensors="none", motion=MotionConfig(kind="wave", amplitude=0.4))
+    )
+    i = sim.robot.joint_names.index("arm_left_1_joint")
+    sim.step(1)
+    start = sim.measurement().q[7 + i]
+    sim.step(1500)
+    assert not sim.fallen
+    assert abs(sim.measurement().q[7 + i] - start) > 0.05
