@@ -102,6 +102,8 @@ def run_scenario(
         for foot in sim.sim_data.feet:
             floor_links |= set(robot.link_descendants(foot))
     body_of = {n: robot.link_joint_id(n) for n in robot.link_names}
+    if sc.sim.mode == "fixed":  # the mount holds the base: contacts on the base body are expected
+        floor_links |= {n for n, j in body_of.items() if j == 1}
 
     tol_global = sc.tolerances
     events: dict[str, _EventLog] = {}

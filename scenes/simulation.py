@@ -479,13 +479,40 @@ class Simulation:
             for _, p, force, _, body in applied:
                 mujoco.mj_applyFT(m, d, force, np.zeros(3), p, body, f)
             tau_ext = self.bridge.force_pin(f, R)
-            pb = d.xpos[b.base_body]
+            pb = d.xpos[b.base_body].copy()
             for c in contacts:
                 F, M = c.wrench_world[:3], c.wrench_world[3:]
                 tau_ext[:3] += R.T @ F
                 tau_ext[3:6] += R.T @ (np.cross(c.point_world - pb, F) + M)
+            # the mount: whatever else the base needs (rows without actuation: M a + b = f_ext)
+            base_total = self._base_rows_rnea()
+            mount_local = base_total - tau_ext[:6]
+            tau_ext[:6] = base_total
+            contacts.append(
+                TrueContact(
+                    link=self.robot.base_link,
+                    point_world=pb,
+                    wrench_world=np.r_[R @ mount_local[:3], R @ mount_local[3:]],
+                    kind="mount",
+                    source="mount",
+                )
+            )
         self._truth = GroundTruth(t=t, contacts=tuple(contacts), tau_ext=tau_ext)
         return self._truth
+
+    def _base_rows_rnea(self) -> np.ndarray:
+        """(6,) base rows of M(q) a + b(q, v) of the last tick (fixed mode: v, a of the base 0)."""
+        import pinocchio as pin
+
+        _, q, v, _, _, _, _ = self._tick
+        a = np.zeros(self.robot.nv)
+        a[6:] = self.data.qacc[self.built.dadr]
+        if not hasattr(self, "_pin_data"):
+            self._pin_model = pin.Model(self.robot.model)
+            if self.config.mode == "floating":
+                self._pin_model.gravity = pin.Motion.Zero()
+            self._pin_data = self._pin_model.createData()
+        return pin.rnea(self._pin_model, self._pin_data, q, v, a)[:6].copy()
 
     # ------------------------------------------------------------------ geometry queries
     def link_poses_world(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-KINDS = ("push", "floor", "table", "impactor")
+KINDS = ("push", "floor", "table", "impactor", "mount")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -18,7 +18,8 @@ class TrueContact:
         point_world: (3,) contact point, world [m].
         wrench_world: (6,) force [N] and moment about ``point_world`` [N m] exerted ON the robot,
             world axes.
-        kind: "push", "floor", "table" or "impactor".
+        kind: "push", "floor", "table", "impactor" or "mount" (fixed mode: the wrench that
+            holds the base, at the base origin).
         source: push name / id, impactor name, "floor" or table name.
     """
 
@@ -38,8 +39,8 @@ class GroundTruth:
         contacts: every external contact (pushes included).
         tau_ext: (nv,) true generalized external force, Pinocchio local convention [N, N m]
             (MuJoCo qfrc_constraint of the robot dofs + generalized force of the pushes, mapped
-            by T). In "fixed" mode the base rows hold the contacts' wrench on the base (the mount
-            is not counted).
+            by T). In "fixed" mode the base rows are the total external wrench on the base,
+            mount included (the base does not move: its rows of M a + b).
     """
 
     t: float

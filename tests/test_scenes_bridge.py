@@ -129,3 +129,28 @@ def test_state_round_trip_matches_estimator_kinematics():
     v_pin = pin.getFrameVelocity(model, data, fid, pin.ReferenceFrame.LOCAL)
     np.testing.assert_allclose(v_pin.angular, vel[:3], atol=1e-9)
     np.testing.assert_allclose(v_pin.linear, vel[3:], atol=1e-9)
+
+
+def test_custom_sensor_with_offset_placement_reads_in_its_own_frame():
+    from estimator import FTSensorSpec
+
+    placement = pin.SE3(pin.rpy.rpyToMatrix(0.3, -0.2, 1.0), np.array([0.02, -0.01, -0.15]))
+    specs = [
+        FTSensorSpec(name="knee", link="leg_left_4_link", placement_link=placement),
+        FTSensorSpec(name="elbow", link="arm_right_4_link"),
+    ]
+    sim = Simulation(SimConfig(robot="talos", sensors=specs, settle=0.1))
+    sim.add_push(Push(link="leg_left_4_link", point_link=(0.08, 0, -0.2), force_world=(-30, 5, 0)))
+    sim.step(20)
+    m0, truth = sim.measurement(), sim.truth()
+    sim.step()
+    m1 = sim.measurement()
+    robot = sim.robot
+    model, data = robot.model, robot.model.createData()
+    a = _pin_acceleration(m0, m1, sim.dt)
+    pin.forwardKinematics(model, data, m0.q)
+    pin.rnea(model, data, m0.q, m0.v, a, _external_forces(robot, data, truth))
+    for s in robot.sensors:
+        expected = s.placement_joint.actInv(data.f[s.joint_id]).vector
+        np.testing.assert_allclose(m0.ft[s.index], expected, atol=1e-6 * np.abs(expected).max())
+    assert np.abs(m0.ft[0]).max() > 10.0

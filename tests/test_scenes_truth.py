@@ -48,7 +48,7 @@ def test_tau_ext_equals_sum_of_jt_f_over_contacts(mode):
         err = np.abs(truth.tau_ext - expected).max()
         worst = max(worst, err / max(1.0, np.abs(expected).max()))
     assert worst < 1e-9
-    want = {"push", "table", "impactor"} | ({"floor"} if mode == "standing" else set())
+    want = {"push", "table", "impactor"} | ({"floor"} if mode == "standing" else {"mount"})
     assert want <= kinds
 
 
