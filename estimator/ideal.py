@@ -489,7 +489,7 @@ def run_ideal(
     for m in methods:
         result[m] = summarize(cases, m, max_failures)
     if plot_dir is not None:
-        result["meta"]["plots"] = plot_results(robot, cases, methods, mode, plot_dir)
+        result["meta"]["plots"] = plot_results(robot, cases, methods, mode, plot_dir, tol)
     return result
 
 
@@ -576,7 +576,12 @@ _VIEWS = (("front (y-z)", 1, 2, -1), ("side (x-z)", 0, 2, 1), ("top (x-y)", 0, 1
 
 
 def plot_results(
-    robot: RobotModel, cases: list[_Case], methods: list[str], mode: str, out_dir: str | Path
+    robot: RobotModel,
+    cases: list[_Case],
+    methods: list[str],
+    mode: str,
+    out_dir: str | Path,
+    tol: float = 1e-6,
 ) -> list[str]:
     """Write the Fig. 2 style point plots (and Fig. 3 grids for pairs); returns the file names."""
     import matplotlib
@@ -591,20 +596,25 @@ def plot_results(
     tris = _robot_triangles(robot, nominal)
     written = []
     for method in methods:
-        true_ok, true_bad, est_ok, est_bad, links_bad = [], [], [], [], []
+        # ok: case solved; flagged: estimator declined (ambiguous, no point within tol);
+        # wrong: an isolated estimate away from the true point
+        true_ok, est_ok, flagged, true_bad, est_bad, links_bad = [], [], [], [], [], []
         for c in cases:
             o = c.outcomes[method]
             for m in o.matches:
                 if m.end_effector:
                     continue
                 p_true = nominal.oMi[m.joint_id].act(m.point_joint)
-                good = o.success
-                (true_ok if good else true_bad).append(p_true)
-                if m.found:
+                if o.success:
+                    true_ok.append(p_true)
+                    est_ok.append(nominal.oMi[m.est_joint].act(m.est_point_joint))
+                elif m.found and m.position_error > tol:
                     p_est = nominal.oMi[m.est_joint].act(m.est_point_joint)
-                    (est_ok if good else est_bad).append(p_est)
-                    if not good:
-                        links_bad.append((p_true, p_est))
+                    true_bad.append(p_true)
+                    est_bad.append(p_est)
+                    links_bad.append((p_true, p_est))
+                else:
+                    flagged.append(p_true)
         fig, axes = plt.subplots(1, 3, figsize=(16, 7))
         for ax, (title, a, b, flip) in zip(axes, _VIEWS, strict=True):
             # painter's order along the viewing axis keeps the silhouette readable
@@ -618,6 +628,7 @@ def plot_results(
             )
             ax.add_collection(poly)
             for pts, style in (
+                (flagged, dict(s=6, c="0.45", marker=".", linewidths=0, zorder=2)),
                 (true_ok, dict(s=10, facecolors="none", edgecolors="tab:blue", linewidths=0.6)),
                 (est_ok, dict(s=6, marker="x", c="tab:green", linewidths=0.6)),
                 (
@@ -639,8 +650,10 @@ def plot_results(
         r = summarize(cases, method, 0)
         fig.suptitle(
             f"{robot.name} {mode}, method {method}: {r['success']}/{r['cases']} cases "
-            f"({100 * r['success_rate']:.2f}%), max error {_fmt(r['max_position_error_m'])} m. "
-            "blue o true / green x estimated (correct); red o true / orange x estimated (wrong)"
+            f"({100 * r['success_rate']:.2f}%), max error {_fmt(r['max_position_error_m'])} m\n"
+            f"blue o true / green x estimated: solved ({len(true_ok)}); grey: declined or "
+            f"flagged ({len(flagged)}); red o true / orange x estimated: wrong point "
+            f"({len(true_bad)})"
         )
         fig.tight_layout()
         name = f"fig2_{robot.name}_{mode}_{method}.png"
