@@ -8,6 +8,8 @@ from .bridge import ChannelNoise, NoiseConfig
 from .controller import MotionConfig
 from .impacts import Impact
 from .pushes import Push
+from .runner import format_report, run_scenario
+from .scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
 from .simulation import SimConfig, Simulation, Table
 from .truth import GroundTruth, TrueContact
 
@@ -18,8 +20,14 @@ __all__ = [
     "MotionConfig",
     "NoiseConfig",
     "Push",
+    "Scenario",
+    "ScenarioError",
     "SimConfig",
     "Simulation",
     "Table",
     "TrueContact",
+    "format_report",
+    "load_scenario",
+    "run_scenario",
+    "shipped_scenarios",
 ]
