@@ -1,0 +1,132 @@
+"""The evaluation report: ``python -m scenes.evaluate [--quick] [--workers N] [--out DIR]``.
+
+Runs every experiment of issue 5 (ideal analysis, the half-sine time series, the measured sensor
+table, noise / model-error / assumption sweeps, adaptive thresholds, the numbers to beat) as
+seeded tasks over a process pool, then writes ``DIR/evaluation.json`` (every figure),
+``DIR/EVALUATION.md`` (tables generated from that JSON) and ``DIR/plots/*.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+from .evaluation.experiments import build_tasks, run_task
+from .evaluation.report import build_tables, make_plots, render_markdown
+
+DEFAULT_OUT = Path("docs/evaluation")
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _json_default(x):
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+def _clean(x):
+    """NaN / inf -> None, recursively (strict JSON)."""
+    if isinstance(x, float):
+        return x if x == x and abs(x) != float("inf") else None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    return x
+
+
+def write_report(doc: dict, out: Path) -> None:
+    """Tables + markdown from ``doc`` (which must hold ``experiments`` and ``meta``)."""
+    doc["plots"] = make_plots(doc, out / "plots")
+    doc["tables"] = build_tables(doc["experiments"])
+    (out / "evaluation.json").write_text(
+        json.dumps(_clean(doc), indent=1, default=_json_default, allow_nan=False) + "\n"
+    )
+    doc = json.loads((out / "evaluation.json").read_text())
+    (out / "EVALUATION.md").write_text(render_markdown(doc))
+
+
+def run_evaluation(out: Path, *, quick: bool, workers: int, log=print) -> dict:
+    """Run every task and write the report into ``out``; returns the JSON document."""
+    out = Path(out)
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    tasks = build_tasks(quick, str(out / "plots"))
+    started = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    t0 = time.perf_counter()
+    experiments: dict[str, dict] = {}
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    ctx = mp.get_context("spawn")
+    done = 0
+    if workers <= 1:
+        results = map(run_task, tasks)
+        pool = None
+    else:
+        pool = ctx.Pool(workers)
+        results = pool.imap_unordered(run_task, tasks)
+    try:
+        for experiment, key, result in results:
+            done += 1
+            experiments.setdefault(experiment, {})[key] = result
+            log(
+                f"[{time.perf_counter() - t0:7.1f} s] {done}/{len(tasks)} {experiment} {key} "
+                f"({result['task_wall_s']:.1f} s)",
+            )
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    experiments = {k: dict(sorted(v.items())) for k, v in sorted(experiments.items())}
+    doc = {
+        "meta": {
+            "quick": quick,
+            "workers": workers,
+            "commit": _commit(),
+            "started_utc": started,
+            "wall_time_s": time.perf_counter() - t0,
+            "tasks": len(tasks),
+        },
+        "experiments": experiments,
+    }
+    write_report(doc, out)
+    return json.loads((out / "evaluation.json").read_text())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m scenes.evaluate", description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="small sizes (a few minutes)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
+    args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    run_evaluation(args.out, quick=args.quick, workers=args.workers)
+    print(f"wrote {args.out / 'EVALUATION.md'} and {args.out / 'evaluation.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
