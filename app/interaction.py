@@ -19,7 +19,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     "hold_s": (0.1, 30.0),
     "drag_gain_n_per_m": (10.0, 2000.0),
     "drag_max_n": (1.0, 600.0),
-    "observer_gain": (1.0, 5000.0),
+    "observer_gain": (1.0, 900.0),  # K_O * dt must stay below 1 (dt = 1 ms)
     "threshold_scale": (0.1, 20.0),
     "noise_scale": (0.0, 10.0),
     "speed": (0.05, 1.0),

@@ -28,7 +28,7 @@ ROBOTS = ("talos", "g1")
 MODES = ("standing", "floating", "fixed")
 LAYOUTS = ("none", "distal", "paper")
 PROFILES = ("step", "ramp", "half_sine")
-PLOT_SECONDS = 10.0
+GUI_PERIOD_S = 0.25  # status text and plots refresh period [s]
 METHOD_NAMES = {"jt": "joint torques", "ft": "F/T"}
 
 
@@ -41,7 +41,7 @@ def shipped_scenarios() -> list[str]:
 class _History:
     """Ring buffers for the live plots (drawing thread only)."""
 
-    def __init__(self, n: int = 600):
+    def __init__(self, n: int = 300):
         self.t = collections.deque(maxlen=n)
         self.cols: dict[str, collections.deque] = {}
         self.n = n
@@ -438,7 +438,7 @@ class App:
                     self._draw_times.append(time.perf_counter())
                     self._draw_cost.append(time.perf_counter() - t0)
                 self._record_history(frame)
-                if time.perf_counter() - self._last_gui > 0.2:
+                if time.perf_counter() - self._last_gui > GUI_PERIOD_S:
                     self._last_gui = time.perf_counter()
                     self._update_gui(frame)
             except Exception:

@@ -22,6 +22,8 @@ FT_COLOR = (170, 50, 210)  # external wrench seen by each F/T sensor
 ROBOT_COLOR_SCALE = 1.0
 DETECTED_TINT = (110, 165, 255)
 COLLISION_COLOR = (60, 200, 90)
+LEGEND_AT = (0.0, 0.75, 1.5)  # world positions of the legend and status labels [m]
+STATUS_AT = (0.0, 0.75, 1.25)
 MAX_ARROW_M = 0.6  # longest drawn force arrow [m]
 POSE_EPS = 2e-6  # pose change below which a node is not re-sent [m, rotation matrix entries]
 
@@ -78,9 +80,11 @@ class SceneView:
         self._overlays: dict[str, object] = {}
         self._labels: dict[str, viser.LabelHandle] = {}
         self._env: dict[str, object] = {}
+        self._nudge = 1e-4
         self.layers = Layers()
         self.link_body: dict[str, str] = {}
         self._sent: dict[str, np.ndarray] = {}
+        self._sent_arrays: dict[str, np.ndarray] = {}
         self.scene.add_grid("/floor", width=6.0, height=6.0, cell_size=0.25, position=(0, 0, 0))
         self.scene.set_up_direction("+z")
 
@@ -152,7 +156,7 @@ class SceneView:
             )
             self._overlays[key] = h
         else:
-            if len(segments) or h.visible:
+            if visible and self._changed(key, pts):
                 h.points = pts
             if h.visible != visible:
                 h.visible = visible
@@ -173,7 +177,7 @@ class SceneView:
             )
             self._overlays[key] = h
         else:
-            if len(points) or h.visible:
+            if visible and self._changed(key, pts):
                 h.points = pts
             if h.visible != visible:
                 h.visible = visible
@@ -190,11 +194,23 @@ class SceneView:
                 font_screen_scale=0.8,
             )
             return
+        pos = np.asarray(position, float)
         if h.text != text and text:
             h.text = text
-        h.position = tuple(float(x) for x in position)
+            # viser's client redraws a label's text when its pose changes; nudge it by 0.1 mm.
+            self._nudge = -self._nudge
+            pos = pos + np.array([0.0, 0.0, self._nudge])
+        h.position = tuple(float(x) for x in pos)
         if h.visible != visible:
             h.visible = visible
+
+    def _changed(self, key: str, arr: np.ndarray, eps: float = 5e-4) -> bool:
+        """Whether an overlay array differs from what was last sent (shape or > eps [m])."""
+        last = self._sent_arrays.get(key)
+        if last is not None and last.shape == arr.shape and np.max(np.abs(last - arr)) < eps:
+            return False
+        self._sent_arrays[key] = arr.copy()
+        return True
 
     def _set_pose(self, key: str, handle, pose: np.ndarray) -> None:
         """Send a node pose only when it moved (viser's own check is costly per call)."""
@@ -297,7 +313,7 @@ class SceneView:
             self._overlay_points("estimate/points", pts_e, EST_COLOR, 0.025)
 
             # F/T sensors: external force seen by each sensor, drawn at the sensor origin.
-            ft = getattr(est, "sensor_wrench_ext_world", None) or {}
+            ft = getattr(est, "segment_wrench_world", None) or {}
             ft_pts, ft_f = [], []
             for name, w in ft.items():
                 pose = frame.sensors_world.get(name)
@@ -310,8 +326,8 @@ class SceneView:
             # Labels (recorded into exported demos, unlike the GUI panel).
             base = frame.link_poses_world.get(next(iter(frame.link_poses_world)))
             anchor = base[:3, 3] if base is not None else np.zeros(3)
-            self._label("legend", legend_text(), anchor + np.array([0.0, 0.9, 0.9]))
-            self._label("status", status_text(frame), anchor + np.array([0.0, 0.9, 0.55]))
+            self._label("legend", legend_text(), LEGEND_AT)
+            self._label("status", status_text(frame), STATUS_AT)
             for i, c in enumerate(contacts[:4]):
                 pose = frame.link_poses_world.get(c.link)
                 pos = np.asarray(c.point_world) if getattr(c, "isolated", True) else None
@@ -347,7 +363,7 @@ def status_text(frame) -> str:
     else:
         det = "collision detected" if getattr(est, "detected", False) else "no collision"
         det += f", rank deficit {getattr(est, 'rank_deficit', 0)}"
-    lines = [f"t = {frame.t:5.2f} s   {det}"]
+    lines = [det]
     for s in frame.scores[:3]:
         link = "right link" if s.link_ok else "wrong/no link"
         pos = "" if s.position_error_mm is None else f", point error {s.position_error_mm:.0f} mm"

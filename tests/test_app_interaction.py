@@ -83,7 +83,7 @@ def test_drag_force_points_along_the_drag_and_grows_with_its_length_up_to_the_ca
         ("speed", 5.0, 1.0),
         ("speed", 0.0, 0.05),
         ("observer_gain", math.nan, 1.0),
-        ("observer_gain", math.inf, 5000.0),
+        ("observer_gain", math.inf, 900.0),
         ("observer_gain", "abc", 1.0),
         ("magnitude_n", -3, 0.0),
         ("noise_scale", 2.5, 2.5),

@@ -4,6 +4,7 @@ One app (TALOS standing, paper layout, K_O = 500; simulation in its own process)
 tests of this module.
 """
 
+import os
 import random
 import time
 
@@ -16,6 +17,7 @@ from app.server import App
 from app.wsclient import ScriptedClient
 
 LINK = "arm_left_4_link"
+SCENARIOS = os.path.join(os.path.dirname(os.path.dirname(__file__)), "scenes", "scenarios")
 
 
 @pytest.fixture(scope="module")
@@ -86,27 +88,15 @@ def test_poses_stream_at_30_hz_or_more_while_the_robot_moves_and_the_page_shows_
     app, client
 ):
     from app import requests as rq
-    from app.interaction import PushCommand
 
-    # Keep the robot moving (a held push on the hand), then count what this client receives.
-    f = app.sim.latest()
-    hand = "arm_left_7_link"
-    p = f.link_poses_world[hand][:3, 3]
-    app.sim.submit(
-        rq.ApplyPush(
-            command=PushCommand(
-                link=hand,
-                point_world=tuple(p),
-                force_world=(0.0, 0.0, 30.0),
-                duration_s=None,
-                profile="step",
-            )
-        )
-    )
+    # The wave scenario swings the arms, so the hands move on every frame.
+    gen = app.sim.latest().generation
+    app.sim.submit(rq.LoadScenario(path=os.path.join(SCENARIOS, "wave_push.toml")))
+    f, ok = wait_for(app, lambda f: f.generation > gen, timeout=30)
+    assert ok
     time.sleep(3.0)
     server_hz = app.stream_rate_hz()
-    pose_hz = client.pose_rate_hz(f"/robot/{hand}")
-    app.sim.submit(rq.ClearPushes())
+    pose_hz = client.pose_rate_hz("/robot/arm_left_7_link")
     assert server_hz >= 30.0
     assert pose_hz >= 30.0, f"client received {pose_hz:.1f} pose updates/s"
     assert app.sim.latest().rtf > 0.0
@@ -139,3 +129,92 @@ def test_ctrl_drag_pushes_along_the_drag_and_a_closing_browser_ends_the_push(app
     c.close()  # mid-drag: no "end" sent by the client
     f, gone = wait_for(app, lambda f: not [p for p in f.pushes if p.origin == "drag"], timeout=10)
     assert gone, "the drag push outlived the browser that made it"
+
+
+def test_two_browsers_share_one_simulation_and_each_sees_the_others_push(app, client):
+    other = ScriptedClient(app.url)
+    other.connect()
+    other.send_camera((-2.0, -1.5, 1.2), (0.0, 0.0, 0.9))  # its own camera
+    try:
+        deadline = time.time() + 10
+        while time.time() < deadline and len(app.server.get_clients()) < 2:
+            time.sleep(0.05)
+        assert len(app.server.get_clients()) >= 2
+        cams = [c.camera.position for c in app.server.get_clients().values()]
+        assert not np.allclose(cams[0], cams[1])
+        frame = app.sim.latest()
+        origin, direction, _ = ray_onto_link(app.sim.robot, frame, "arm_right_4_link")
+        other.click_node("/robot/arm_right_4_link", origin, direction)
+        f, ok = wait_for(app, lambda f: "push on arm_right_4_link" in f.last_event, timeout=10)
+        assert ok
+        deadline = time.time() + 5
+        while time.time() < deadline and "push on arm_right_4_link" not in client.all_text():
+            time.sleep(0.1)
+        assert "push on arm_right_4_link" in client.all_text()  # the first browser sees it
+    finally:
+        other.close()
+
+
+def test_a_fall_shows_a_message_and_a_reset_button_and_reset_stands_the_robot_up(app):
+    from app import requests as rq
+    from app.interaction import PushCommand
+
+    f = app.sim.latest()
+    p = f.link_poses_world["torso_2_link"][:3, 3]
+    app.sim.submit(
+        rq.ApplyPush(
+            command=PushCommand(
+                link="torso_2_link",
+                point_world=tuple(p),
+                force_world=(0.0, 400.0, 0.0),
+                duration_s=None,
+                profile="step",
+            )
+        )
+    )
+    f, fell = wait_for(app, lambda f: f.fallen, timeout=30)
+    assert fell, "a 400 N sideways push held on the torso did not topple the robot"
+    deadline = time.time() + 3
+    while time.time() < deadline and not app.g_fall.visible:
+        time.sleep(0.05)
+    assert app.g_fall.visible
+    app.sim.submit(rq.Reset())
+    f, up = wait_for(app, lambda f: not f.fallen and f.last_event == "reset", timeout=10)
+    assert up and not f.pushes
+
+
+def test_record_then_export_writes_a_standalone_html_and_says_where(app, tmp_path):
+    app.recordings_dir = str(tmp_path)
+    app._toggle_record()
+    time.sleep(1.0)
+    app._toggle_record()
+    path = app.export_recording()
+    assert path is not None and path.startswith(str(tmp_path))
+    html = open(path, encoding="utf-8").read()
+    assert len(html) > 100_000 and "<html" in html.lower()
+
+
+def test_switching_robot_and_layout_rebuilds_without_restarting_the_server(app, client):
+    from app import requests as rq
+
+    gen = app.sim.latest().generation
+    app.sim.submit(
+        rq.Rebuild(
+            robot="g1",
+            mode="standing",
+            sensors="distal",
+            observer_gain=1e9,  # out of range: clamped
+            threshold_scale=1.0,
+            noise_scale=0.0,
+        )
+    )
+    f, ok = wait_for(app, lambda f: f.generation > gen, timeout=60)
+    assert ok, f.last_event if f else "no frame"
+    assert f.robot_name == "g1" and f.config.sensors == "distal"
+    assert f.config.observer_gain == 900.0
+    deadline = time.time() + 20
+    while time.time() < deadline and "left_ankle_roll_link" not in app.view.link_handles:
+        time.sleep(0.1)
+    assert "left_ankle_roll_link" in app.view.link_handles
+    assert "torso_2_link" not in app.view.link_handles
+    assert app.server.get_clients()  # the browser stayed connected
