@@ -100,8 +100,8 @@ _END_EFFECTORS = {
         ("wrist_right_ft_tool_link", (0.0, 0.0, -0.1)),
     ],
     "g1": [
-        ("left_ankle_roll_link", (0.035, 0.0, -0.03)),
-        ("right_ankle_roll_link", (0.035, 0.0, -0.03)),
+        ("left_ankle_roll_link", (0.035, 0.0, -0.035)),
+        ("right_ankle_roll_link", (0.035, 0.0, -0.035)),
         ("left_wrist_yaw_link", (0.1, 0.0, 0.0)),
         ("right_wrist_yaw_link", (0.1, 0.0, 0.0)),
     ],
