@@ -120,3 +120,21 @@ def test_trace_replays_offline_to_the_same_observer_output(tmp_path):
         worst = max(worst, np.linalg.norm(e.tau_ext - filt) / max(1.0, np.linalg.norm(filt)))
     assert len(log) == 400
     assert worst < 1e-6
+
+
+def test_readme_lists_exactly_the_shipped_scenarios():
+    import re
+
+    text = (ROOT / "scenes/README.md").read_text()
+    section = text.split("## Shipped scenarios", 1)[1].split("\n## ", 1)[0]
+    listed = set(re.findall(r"^\| `([a-z0-9_]+)` \|", section, flags=re.M))
+    assert listed == {p.stem for p in SHIPPED}
+
+
+def test_list_command_prints_every_scenario():
+    res = subprocess.run(
+        [sys.executable, "-m", "scenes", "list"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert res.returncode == 0, res.stderr
+    for p in SHIPPED:
+        assert p.stem in res.stdout
