@@ -140,16 +140,3 @@ def merge_by_body(
             color=main.color,
         )
     return out
-
-
-def meshes_from_trimesh(meshes: dict[str, trimesh.Trimesh]) -> dict[str, LinkMesh]:
-    """Wrap a dict of link-frame trimesh meshes (e.g. the estimator's collision hulls)."""
-    return {
-        link: LinkMesh(
-            link=link,
-            vertices_link=np.ascontiguousarray(m.vertices, dtype=np.float32),
-            faces=np.ascontiguousarray(m.faces, dtype=np.uint32),
-            color=(120, 200, 120),
-        )
-        for link, m in meshes.items()
-    }

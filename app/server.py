@@ -115,7 +115,6 @@ class App:
         self._rebuild_scene(self.sim.latest())
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
-        self.server.scene.on_click()(self._on_background_click)
         if scenario:
             self.sim.submit(rq.LoadScenario(path=scenario))
         self._thread = threading.Thread(target=self._draw_loop, name="draw-thread", daemon=True)
@@ -152,11 +151,6 @@ class App:
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         # A browser closing mid-drag ends its push (viser also sends a synthetic drag end).
         self.sim.submit(rq.DragEnd(client_id=client.client_id))
-
-    def _on_background_click(self, event) -> None:
-        # Clicks on the floor or sky: nothing to push. Handled (and ignored) by the sim thread,
-        # which reports it in the status line.
-        pass
 
     def _on_link_click(self, event) -> None:
         link = event.target.name.rsplit("/", 1)[-1]

@@ -313,9 +313,8 @@ class SceneView:
             self._overlay_points("estimate/points", pts_e, EST_COLOR, 0.025)
 
             # F/T sensors: external force seen by each sensor, drawn at the sensor origin.
-            ft = getattr(est, "segment_wrench_world", None) or {}
             ft_pts, ft_f = [], []
-            for name, w in ft.items():
+            for name, w in segment_wrenches(est, list(frame.sensors_world)):
                 pose = frame.sensors_world.get(name)
                 if pose is not None:
                     ft_pts.append(pose[:3, 3])
@@ -336,6 +335,20 @@ class SceneView:
                 self._label(f"contact{i}", contact_label(c), pos if pos is not None else anchor)
             for i in range(len(contacts), 4):
                 self._label(f"contact{i}", "", anchor, visible=False)
+
+
+def segment_wrenches(est, sensor_names: list[str]) -> list[tuple[str, np.ndarray]]:
+    """(sensor name, (6,) external wrench on its segment, world axes) from an Estimate.
+
+    The estimator gives an (S, 6) array in sensor order (older versions: a dict by name).
+    """
+    w = getattr(est, "segment_wrench_world", None) if est is not None else None
+    if w is None:
+        return []
+    if isinstance(w, dict):
+        return [(k, np.asarray(v, float)) for k, v in w.items()]
+    arr = np.asarray(w, float).reshape(-1, 6)
+    return list(zip(sensor_names, arr, strict=False))
 
 
 def legend_text() -> str:

@@ -168,3 +168,26 @@ def test_metrics_compare_by_rigid_body_and_report_errors_in_mm_and_percent():
         None,
     )
     assert unsure.link_ok and not unsure.isolated and unsure.position_error_mm is None
+
+
+def test_force_arrows_end_at_the_point_unless_that_puts_the_tail_under_the_floor():
+    from app.view import MAX_ARROW_M, arrow_segments
+
+    push = arrow_segments([(0, 0, 1.0)], [(0, -50.0, 0)], 0.003, head_at_point=True)[0]
+    np.testing.assert_allclose(push, [(0, 0.15, 1.0), (0, 0, 1.0)])
+    sole = arrow_segments([(0, 0, 0.0)], [(0, 0, 100.0)], 0.003, head_at_point=True)[0]
+    np.testing.assert_allclose(sole, [(0, 0, 0.0), (0, 0, 0.3)])  # ground reaction: from the sole
+    huge = arrow_segments([(0, 0, 1.0)], [(1000.0, 0, 0)], 0.003, head_at_point=False)[0]
+    assert np.linalg.norm(huge[1] - huge[0]) == pytest.approx(MAX_ARROW_M)
+
+
+def test_segment_wrenches_are_paired_with_sensor_names_in_sensor_order():
+    from app.view import segment_wrenches
+
+    class E:
+        segment_wrench_world = np.arange(12.0).reshape(2, 6)
+
+    pairs = segment_wrenches(E(), ["left_foot", "right_foot"])
+    assert [n for n, _ in pairs] == ["left_foot", "right_foot"]
+    np.testing.assert_array_equal(pairs[1][1], np.arange(6.0, 12.0))
+    assert segment_wrenches(None, ["a"]) == []
