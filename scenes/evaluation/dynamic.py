@@ -16,6 +16,8 @@ Scoring (per push event, per variant):
         error |F_est - F_true| / |F_true|, wrong link (matched estimate on another rigid body),
         miss (no unexpected estimate).
     seen_after_ms: how long after the push ends the unexpected contact is still reported.
+    *_smoothed: the same errors of a causal moving average of the matched estimates (point and
+        force) over the last ``SMOOTH_TICKS`` scored ticks (what a 10 ms output filter gives).
 False alarms: episodes (maximal runs of ticks) of "unexpected contact" while no push acts,
 later than ``GRACE_S`` after the last push and later than the run's warm-up; an alarm already on
 when such idle time starts counts as an episode.
@@ -33,6 +35,7 @@ SETTLE_S = 0.02  # [s] after onset before a tick is scored (the observer has con
 GRACE_S = 0.05  # [s] after a push during which alarms are not false alarms
 WEAK = 0.2  # ticks below this fraction of the peak force are not scored
 ISOLATION_TOL_M = 0.01
+SMOOTH_TICKS = 10  # moving-average window of the smoothed error figures [ticks]
 FEET_KNOWN = {"talos": ("left_sole_link", "right_sole_link"), "g1": ()}
 
 
@@ -71,7 +74,9 @@ class PushSpec:
     Attributes:
         link: URDF link.
         direction: (3,) world direction the push approaches the surface from (into the link); the
-            point is where a line along it through the link's geometry centre enters the link.
+            point is where a line along it through the link's geometry centre enters the link,
+            and it must be the first robot surface along that line (else the push is skipped and
+            reported in ``setup_errors``).
         magnitude: peak force [N].
         start / duration: [s].
         profile: "step" or "half_sine" (``scenes.pushes`` profiles).
@@ -211,6 +216,8 @@ class _Event:
         self.pos, self.force, self.wrong, self.miss, self.unisolated = [], [], [], [], []
         self.peak_true = (0.0, None)
         self.peak_est = (0.0, None)
+        self.recent: list[tuple[np.ndarray, np.ndarray]] = []  # last matched (point, force)
+        self.pos_smooth, self.force_smooth = [], []
 
 
 class _VariantLog:
@@ -286,6 +293,11 @@ def run(spec: RunSpec) -> dict:
                 point = sim.surface_point(p.link, d)
             except ValueError as exc:
                 setup_errors.append(f"push {i} on {p.link}: {exc}")
+                continue
+            hit, _ = sim.ray_cast(point - 2.0 * d, d)
+            if hit != p.link:
+                # a pusher coming along d would touch another link first: not a possible push
+                setup_errors.append(f"push {i} on {p.link}: the approach is blocked by {hit}")
                 continue
             force = (-1.0 if p.pull else 1.0) * p.magnitude * d
             sim.add_push(
@@ -422,6 +434,16 @@ def _score_tick(log, e, t_est, t_now, active, floor_links, body_of, spec, robot)
         ev.unisolated.append(not math.isfinite(dist))
         ev.pos.append(dist)
         ev.force.append(float(np.linalg.norm(c.wrench_world[:3] - f_true)) / fn)
+        # a causal moving average of the matched estimates over the last SMOOTH_TICKS ticks
+        ev.recent.append((c.point_world, c.wrench_world[:3]))
+        if len(ev.recent) > SMOOTH_TICKS:
+            ev.recent.pop(0)
+        pts = [p for p, _ in ev.recent if np.all(np.isfinite(p))]
+        f_avg = np.mean([f for _, f in ev.recent], axis=0)
+        ev.force_smooth.append(float(np.linalg.norm(f_avg - f_true)) / fn)
+        ev.pos_smooth.append(
+            float(np.linalg.norm(np.mean(pts, axis=0) - p_true)) if pts else math.nan
+        )
     if spec.record and log.events:
         s = log.series
         f0 = active.get(log.events[0].index)
@@ -453,6 +475,7 @@ def _ms(t, t0):
 def _variant_report(log: _VariantLog, spec: RunSpec) -> dict:
     events = []
     pos_all, force_all, wrong_all, miss_all, uniso_all = [], [], [], [], []
+    pos_sm, force_sm = [], []
     for ev in log.events:
         events.append(
             {
@@ -475,10 +498,14 @@ def _variant_report(log: _VariantLog, spec: RunSpec) -> dict:
                 "peak_force_true_n": ev.peak_true[0],
                 "peak_force_est_n": ev.peak_est[0],
                 "peak_lag_ms": _ms(ev.peak_est[1], ev.peak_true[1]),
+                "position_error_smoothed_m": _nanmedian(ev.pos_smooth),
+                "force_error_smoothed": _nanmedian(ev.force_smooth),
                 "scored_ticks": len(ev.pos),
             }
         )
         pos_all += ev.pos
+        pos_sm += ev.pos_smooth
+        force_sm += ev.force_smooth
         force_all += ev.force
         wrong_all += ev.wrong
         miss_all += ev.miss
@@ -496,6 +523,8 @@ def _variant_report(log: _VariantLog, spec: RunSpec) -> dict:
             ]
         ),
         "force_error_median": _nanmedian(force_all),
+        "position_error_smoothed_m": _nanmedian(pos_sm),
+        "force_error_smoothed": _nanmedian(force_sm),
         "wrong_link_rate": _mean(wrong_all),
         "miss_rate": _mean(miss_all),
         "unisolated_rate": _mean(uniso_all),

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 from .dynamic import REALISTIC, NoiseSpec, PushSpec, RunSpec
 
-IDEAL_SIZES_FULL = {"talos": (3000, 5000, 5000), "g1": (300, 400, 400)}
+IDEAL_SIZES_FULL = {"talos": (3000, 5000, 5000), "g1": (200, 300, 300)}
 IDEAL_SIZES_QUICK = {"talos": (40, 40, 40), "g1": (15, 15, 15)}
 IDEAL_MODES = ("single", "pair", "manip")
 THRESH_1E3 = {
@@ -24,16 +24,17 @@ THRESH_1E3 = {
 ADAPTIVE = {"adaptive_thresholds": True}
 SWEEP_VARIANTS = (("jt", {"method": "jt", **ADAPTIVE}), ("ft", {"method": "auto", **ADAPTIVE}))
 
-# (link, approach direction, magnitude [N]) of the pushes used on TALOS standing
+# (link, approach direction, magnitude [N]) of the pushes used on TALOS standing; every approach
+# is clear (the push point is the first robot surface along the line, checked at run time)
 PUSHES_4 = (
-    ("torso_2_link", (0.0, -1.0, 0.0), 60.0),
+    ("torso_2_link", (-1.0, 0.0, 0.0), 60.0),
     ("arm_left_5_link", (0.0, -1.0, 0.0), 40.0),
     ("leg_left_3_link", (-1.0, 0.0, 0.0), 60.0),
     ("base_link", (-1.0, 0.0, 0.0), 60.0),
 )
 PUSHES_8 = (
-    ("torso_2_link", (0.0, -1.0, 0.0), 60.0),
     ("torso_2_link", (-1.0, 0.0, 0.0), 60.0),
+    ("torso_2_link", (1.0, 0.0, 0.0), 60.0),
     ("arm_left_3_link", (0.0, -1.0, 0.0), 50.0),
     ("arm_left_5_link", (0.0, -1.0, 0.0), 40.0),
     ("arm_right_3_link", (0.0, 1.0, 0.0), 50.0),
@@ -163,7 +164,7 @@ def build_tasks(quick: bool, plot_dir: str) -> list[tuple[str, str, str, dict]]:
     # ---- 3. sensor table (static)
     from .static import SITUATIONS, TABLE_ROWS
 
-    n_tab = 8 if quick else 150
+    n_tab = 8 if quick else 100
     for sit in SITUATIONS:
         for layout, method in TABLE_ROWS:
             tasks.append(
@@ -205,7 +206,7 @@ def build_tasks(quick: bool, plot_dir: str) -> list[tuple[str, str, str, dict]]:
                 ("sweeps", f"{kind}/{lv:g}", "run", {"spec": replace(base, pushes=pushes)})
             )
     # ---- 5. adaptive thresholds under realistic noise
-    warm, idle = (0.3, 0.3) if quick else (1.0, 10.0)
+    warm, idle = (0.3, 0.3) if quick else (1.0, 8.0)
     on, gap = (0.2, 0.2) if quick else (0.3, 0.3)
     pushes = PUSHES_4[:1] if quick else PUSHES_4
     tasks.append(

@@ -299,6 +299,8 @@ def build_tables(ex: dict) -> list[dict]:
                     _cm(p),
                     _cm(v["position_error_event_median_m"]),
                     _pct(f),
+                    _cm(v["position_error_smoothed_m"]),
+                    _pct(v["force_error_smoothed"]),
                     _pct(v["wrong_link_rate"]),
                     _pct(v["miss_rate"]),
                     "yes" if ok else "no",
@@ -315,9 +317,11 @@ def build_tables(ex: dict) -> list[dict]:
                     "median position error [cm]",
                     "median of per-push medians [cm]",
                     "median force error [%]",
+                    "10 ms average: position error [cm]",
+                    "10 ms average: force error [%]",
                     "wrong link [%]",
                     "missed ticks [%]",
-                    "target met",
+                    "target met (per tick)",
                 ],
                 rows,
             )
@@ -331,6 +335,8 @@ def build_tables(ex: dict) -> list[dict]:
                         e["link"],
                         _cm(e["position_error_median_m"]),
                         _pct(e["force_error_median"]),
+                        _cm(e["position_error_smoothed_m"]),
+                        _pct(e["force_error_smoothed"]),
                         _pct(e["wrong_link_rate"]),
                         _pct(e["unisolated_rate"]),
                         e["detect_delay_ms"],
@@ -345,6 +351,8 @@ def build_tables(ex: dict) -> list[dict]:
                     "link",
                     "median position error [cm]",
                     "median force error [%]",
+                    "10 ms average: position error [cm]",
+                    "10 ms average: force error [%]",
                     "wrong link [%]",
                     "unisolated [%]",
                     "detection delay [ms]",
@@ -523,6 +531,18 @@ def render_markdown(doc: dict) -> str:
             out.append(f"![{name}](plots/{name})\n")
     if "target" in t:
         out.append("## 6. Numbers to beat\n")
+        r = ex["target"]["realistic"]
+        out.append(
+            f"TALOS standing, paper layout, realistic noise, adaptive thresholds; "
+            f"{len(r['spec']['pushes'])} single pushes one after another "
+            f"({r['spec']['pushes'][0]['duration_s']:g} s each, 40-60 N) on "
+            + ", ".join(sorted({p["link"] for p in r["spec"]["pushes"]}))
+            + ". Errors are medians over every scored tick (per-tick estimates, no filtering). "
+            "The '10 ms average' columns score a causal moving average of the matched "
+            "estimates over the last 10 scored ticks instead (an output filter the estimator "
+            "does not have; it would add ~5 ms of lag). 'target met' judges the per-tick "
+            "figures.\n"
+        )
         out.append(table_markdown(t["target"]))
         out.append(table_markdown(t["target_pushes"]))
     out.append("## Reproduce\n")
