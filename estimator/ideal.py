@@ -396,6 +396,7 @@ def run_ideal(
     tol: float = 1e-6,
     force_tol: float = 1e-6,
     plot_dir: str | Path | None = None,
+    save_cases: str | Path | None = None,
     robot: RobotModel | None = None,
     max_failures: int = 50,
 ) -> dict:
@@ -411,6 +412,10 @@ def run_ideal(
         tol: position tolerance of a correct contact point [m].
         force_tol: relative tolerance of a correct contact force.
         plot_dir: folder for the PNG figures (None: no plots).
+        save_cases: write the drawn cases as an ``estimator.isolate`` input file (q, tau_ext,
+            ft, ft_names, known_contacts) with the truth in ``truth_links`` (N, C),
+            ``truth_point_world`` (N, C, 3) [m] and ``truth_wrench_world`` (N, C, 6) (force,
+            moment about the point, world axes) [N, N m].
         robot: an already loaded model to reuse.
 
     Returns:
@@ -439,9 +444,17 @@ def run_ideal(
     cases: list[_Case] = []
     t_start = time.perf_counter()
     t_iso = 0.0
+    saved: dict[str, list] = {k: [] for k in ("q", "tau_ext", "ft", "links", "points", "wrenches")}
     for i, q, contacts in iter_cases(robot, mode, n, seed):
         tau_ext = generalized_force(robot, data, q, contacts)
         ft = static_readings(robot, comp, data, q, contacts) if comp is not None else None
+        if save_cases is not None:
+            saved["q"].append(q)
+            saved["tau_ext"].append(tau_ext)
+            saved["ft"].append(ft)
+            saved["links"].append([c.link for c in contacts])
+            saved["points"].append([c.point_world for c in contacts])
+            saved["wrenches"].append([np.r_[c.force_world, c.moment_world] for c in contacts])
         links = [c.link for c in contacts]
         rd_lib = {m: int(iso.true_rank_deficit(q, links)) for m, iso in isolators.items()}
         rd = {"jt": joint_torque_rank_deficit(robot, data, q, contacts)}
@@ -467,6 +480,22 @@ def run_ideal(
             )
         cases.append(case)
     wall = time.perf_counter() - t_start
+    if save_cases is not None:
+        arrays = {
+            "q": np.array(saved["q"]),
+            "tau_ext": np.array(saved["tau_ext"]),
+            "truth_links": np.array(saved["links"]),
+            "truth_point_world": np.array(saved["points"]),
+            "truth_wrench_world": np.array(saved["wrenches"]),
+        }
+        if comp is not None:
+            arrays["ft"] = np.array(saved["ft"])
+            arrays["ft_names"] = np.array([s.name for s in robot.sensors])
+        if known:
+            arrays["known_contacts"] = np.array(known)
+        Path(save_cases).parent.mkdir(parents=True, exist_ok=True)
+        with open(save_cases, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
     result: dict = {
         "meta": {
             "robot": robot.name,
@@ -738,6 +767,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force-tol", type=float, default=1e-6, help="relative force tolerance")
     p.add_argument("--json", metavar="PATH", help="write the result as JSON")
     p.add_argument("--plot", metavar="DIR", help="write PNG figures into DIR")
+    p.add_argument(
+        "--save-cases",
+        metavar="PATH.npz",
+        help="also write the cases as an estimator.isolate input (with truth_* arrays)",
+    )
     return p
 
 
@@ -754,6 +788,7 @@ def main(argv: list[str] | None = None) -> int:
         tol=args.tol,
         force_tol=args.force_tol,
         plot_dir=args.plot,
+        save_cases=args.save_cases,
     )
     print(format_table(result))
     if args.json:

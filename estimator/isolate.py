@@ -12,6 +12,9 @@ Input (``--in cases.npz``, written e.g. with ``numpy.savez``):
     ft_names       (S,)       required with ``ft``: sensor name of each column (a subset or
                               permutation of the layout's sensors, e.g. left_foot, torso)
     known_contacts (K,)       optional URDF links of end effectors touching the world (every case)
+    truth_*, extra_*          optional, ignored (``python -m estimator.ideal --save-cases`` writes
+                              truth_links (N, C), truth_point_world (N, C, 3), truth_wrench_world
+                              (N, C, 6))
 
 Strings are numpy unicode arrays (``np.array(["left_foot", ...])``); no pickled objects.
 
@@ -93,9 +96,14 @@ def load_cases(path: str | Path, robot: RobotModel) -> dict:
         for link in known:
             if not robot.has_link(link):
                 raise unknown_name(f"link in {where} 'known_contacts'", link, robot.link_names)
-    extra = sorted(set(arrays) - set(CASE_KEYS))
+    extra = sorted(
+        k for k in set(arrays) - set(CASE_KEYS) if not k.startswith(("truth_", "extra_"))
+    )
     if extra:
-        raise EstimatorError(f"{where}: unexpected arrays {extra}; valid keys: {list(CASE_KEYS)}")
+        raise EstimatorError(
+            f"{where}: unexpected arrays {extra}; valid keys: {list(CASE_KEYS)} and any key "
+            "starting with truth_ or extra_ (ignored)"
+        )
     return {"q": q, "tau_ext": tau_ext, "ft": ft, "ft_names": ft_names, "known_contacts": known}
 
 

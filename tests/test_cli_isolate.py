@@ -181,3 +181,23 @@ def test_unknown_robot_via_subprocess_has_no_traceback(tmp_path, cases):
     assert proc.returncode == 2
     assert "unknown robot 'asimo'" in proc.stderr and "'g1', 'talos'" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_cases_saved_by_the_ideal_analysis_isolate_the_same_through_the_cli(tmp_path, talos_paper):
+    from estimator.ideal import run_ideal
+
+    path = tmp_path / "manip.npz"
+    res = run_ideal("talos", "manip", 6, seed=4, method="ft", robot=talos_paper, save_cases=path)
+    assert res["ft"]["success_rate"] == 1.0
+    out = tmp_path / "est.json"
+    argv = ["--robot", "talos", "--in", str(path), "--out", str(out), *IDEAL]
+    assert run_cli(main, argv) == 0
+    truth = np.load(path)
+    cases = json.loads(out.read_text())["cases"]
+    assert len(cases) == 6
+    for k, case in enumerate(cases):
+        assert sorted(case["detected_links"]) == sorted(truth["truth_links"][k])
+        (hit,) = [c for c in case["contacts"] if c["kind"] == "collision"]
+        assert (
+            np.linalg.norm(np.array(hit["point_world"]) - truth["truth_point_world"][k, -1]) < 1e-6
+        )
