@@ -164,7 +164,8 @@ class StandingController:
         self.delta = np.zeros(2)  # pelvis offset over the feet [m], world x y
         self.delta_rate = np.zeros(2)
         self.disturbance = np.zeros(2)
-        self._com_hist: list[np.ndarray] = []
+        self._com_hist: list[tuple[float, float, float]] = []
+        self._foot_bodies = np.array([built.model.site_bodyid[s_] for s_ in self.sites], dtype=int)
         self.shift = self._pelvis_shift_map(built, data, robot, sim_data) if self.balance else None
         self.dt = m.opt.timestep
 
@@ -196,39 +197,43 @@ class StandingController:
         motion (so the controller's motion does not feed back), low-passed, and the pelvis is
         moved (critically damped) towards -D: the CoM goes where the push's moment is balanced.
         """
-        b = self.built
-        x = data.subtree_com[b.base_body].copy()
+        x = data.subtree_com[self.built.base_body]
         hist = self._com_hist
-        hist.append(x)
+        hist.append((float(x[0]), float(x[1]), float(x[2])))
         if len(hist) > 3:
             hist.pop(0)
-        tq = np.zeros(3)
-        f = np.zeros(3)
-        for site in self.sites:
-            body = int(b.model.site_bodyid[site])
-            tq += data.cfrc_ext[body, :3]
-            f += data.cfrc_ext[body, 3:]
-        if len(hist) < 3 or f[2] < 1.0:
+        w6 = data.cfrc_ext[self._foot_bodies].sum(axis=0)
+        tqx, tqy, fx, fy, fz = float(w6[0]), float(w6[1]), float(w6[3]), float(w6[4]), float(w6[5])
+        if len(hist) < 3 or fz < 1.0:
             return
-        c0 = hist[1]  # cfrc_ext is from the previous tick, as is the centred acceleration
-        rz = -c0[2]
-        cop = np.array([c0[0] + (rz * f[0] - tq[1]) / f[2], c0[1] + (tq[0] + rz * f[1]) / f[2]])
-        acc = (hist[2][:2] - 2.0 * hist[1][:2] + hist[0][:2]) / self.dt**2
-        g = 9.81 if self.mode == "standing" else 1.0
-        dist = cop - c0[:2] + (c0[2] / g) * acc
-        a = self.dt / (BALANCE_FILTER + self.dt)
-        self.disturbance += a * (dist - self.disturbance)
+        (x0, y0, _), (x1, y1, z1), (x2, y2, _) = hist
+        # cfrc_ext is from the previous tick, as is the centred acceleration
+        rz = -z1
+        cop_x = x1 + (rz * fx - tqy) / fz
+        cop_y = y1 + (tqx + rz * fy) / fz
+        dt = self.dt
+        k = (z1 / 9.81) / (dt * dt)
+        dist_x = cop_x - x1 + k * (x2 - 2.0 * x1 + x0)
+        dist_y = cop_y - y1 + k * (y2 - 2.0 * y1 + y0)
+        a = dt / (BALANCE_FILTER + dt)
+        dx, dy = self.disturbance
+        dx += a * (dist_x - dx)
+        dy += a * (dist_y - dy)
+        self.disturbance[:] = (dx, dy)
         # dead band: at rest the estimate only carries modelling noise, which the shift would
         # otherwise amplify into a sway
-        mag = np.abs(self.disturbance)
-        target = -np.sign(self.disturbance) * np.maximum(mag - BALANCE_DEADBAND, 0.0)
-        n = float(np.linalg.norm(target))
+        tx = -math.copysign(max(abs(dx) - BALANCE_DEADBAND, 0.0), dx)
+        ty = -math.copysign(max(abs(dy) - BALANCE_DEADBAND, 0.0), dy)
+        n = math.hypot(tx, ty)
         if n > BALANCE_LIMIT:
-            target *= BALANCE_LIMIT / n
+            tx, ty = tx * BALANCE_LIMIT / n, ty * BALANCE_LIMIT / n
         w = BALANCE_OMEGA
-        dd = w * w * (target - self.delta) - 2.0 * w * self.delta_rate
-        self.delta_rate += self.dt * dd
-        self.delta += self.dt * self.delta_rate
+        px, py = self.delta
+        vx, vy = self.delta_rate
+        vx += dt * (w * w * (tx - px) - 2.0 * w * vx)
+        vy += dt * (w * w * (ty - py) - 2.0 * w * vy)
+        self.delta_rate[:] = (vx, vy)
+        self.delta[:] = (px + dt * vx, py + dt * vy)
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Joint position [rad] and velocity [rad/s] references at time ``t``."""
