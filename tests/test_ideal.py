@@ -199,3 +199,53 @@ def test_layout_none_forbids_ft_method():
     robot = load_robot("talos", sensors="none")
     with pytest.raises(ValueError, match="needs F/T sensors"):
         run_ideal("talos", "single", 2, method="ft", layout="none", robot=robot)
+
+
+# TALOS pair, seed 0, case 2348: the torso_2 joint sees only -5e-4 N m (< 1e-3), so the last
+# active joint is torso_1; the line of action then also crosses torso_1's hull 0.34 m behind the
+# true point on torso_2.
+_Q_2348 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, -0.18210381764134292, 0.05660815676274289,
+           -0.26929869608176527, 0.6923411785850323, -0.4053825818338974, -0.04886367340094788,
+           0.11774791397195072, 0.09040046381803768, -0.3897119182109757, 0.9831109615546174,
+           -0.4848243820814947, 0.026633406887739075, 0.14639614400612194, -0.14933124729864725,
+           0.13418289727199453, 0.013054483081249846, -0.023734193714535334, -0.6772042488962221,
+           -0.08574220965753795, -0.2892395703956216, 0.31522370016669865, -0.13430521008426835,
+           -0.2992009798273342, -0.24750908264028784, -0.293615747013623, -0.29660111238049675,
+           0.06664005712500176, -0.2102403004980305, 0.14658804453802246, 0.0,
+           -0.10192673345144884, -0.23345126445696218]  # fmt: skip
+_CONTACTS_2348 = [
+    ("leg_right_6_link", [0.02541463868419032, -0.07492256554569268, -1.008396482813291],
+     [5.792597774271726, 12.861126291562528, 17.00289765263144]),
+    ("torso_2_link", [0.03828617543804315, -0.12703917953431226, 0.42147581519403193],
+     [-2.75824845647094, 11.311973097311004, -19.448644425017967]),
+]  # fmt: skip
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="isolation tries the candidate body's own pieces before the following bodies, so a "
+    "push entering a quiet child first is placed behind it on the parent (reported to the lead)",
+)
+def test_push_on_a_body_behind_a_quiet_joint_is_placed_on_that_body_or_flagged(talos_paper):
+    from estimator import StaticIsolator
+    from estimator.ideal import _ideal_config
+    from estimator.sampling import SampledContact, generalized_force
+
+    robot = talos_paper
+    q = np.array(_Q_2348)
+    contacts = [
+        SampledContact(
+            link=link,
+            joint_id=robot.link_joint_id(link),
+            point_world=np.array(p),
+            normal_world=np.zeros(3),
+            force_world=np.array(f),
+            moment_world=np.zeros(3),
+        )
+        for link, p, f in _CONTACTS_2348
+    ]
+    tau = generalized_force(robot, robot.model.createData(), q, contacts)
+    est = StaticIsolator(robot, _ideal_config("jt", ()))(q, tau)
+    torso = contacts[1].point_world
+    near = [c for c in est.contacts if c.isolated and np.linalg.norm(c.point_world - torso) < 1e-6]
+    assert near or est.ambiguous, [(c.link, c.point_world) for c in est.contacts]
