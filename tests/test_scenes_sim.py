@@ -111,3 +111,34 @@ def test_wave_motion_moves_the_arms_and_keeps_standing():
     sim.step(1500)
     assert not sim.fallen
     assert abs(sim.measurement().q[7 + i] - start) > 0.05
+
+
+def test_link_frame_push_turns_with_the_link():
+    sim = Simulation(SimConfig(robot="talos", mode="floating", sensors="none"))
+    # a torque-free spin of the base about z: give it an angular velocity
+    sim.data.qvel[5] = 2.0
+    pid = sim.add_push(
+        Push(
+            link="base_link",
+            point_link=(0.1, 0, 0),
+            force_world=(1.0, 0, 0),
+            frame="link",
+            profile="hold",
+        )
+    )
+    sim.step(300)
+    (c,) = [c for c in sim.truth().contacts if c.kind == "push"]
+    R = sim.data.xmat[sim.built.base_body].reshape(3, 3)
+    np.testing.assert_allclose(c.wrench_world[:3], R @ np.array([1.0, 0, 0]), atol=1e-9)
+    assert abs(R[0, 0] - 1.0) > 0.1  # the base has turned
+    assert pid in sim.pushes
+
+
+def test_ray_cast_hits_the_chest_surface():
+    sim = Simulation(SimConfig(robot="talos", sensors="none", settle=0.0))
+    sim.step()
+    expected = sim.surface_point("torso_2_link", (-1.0, 0.0, 0.0))
+    link, point = sim.ray_cast(expected + np.array([1.0, 0, 0]), (-1.0, 0.0, 0.0))
+    assert link == "torso_2_link"
+    np.testing.assert_allclose(point, expected, atol=1e-6)
+    assert sim.ray_cast((0, 5, 1), (0, 1, 0)) == (None, None)
