@@ -101,6 +101,7 @@ class _Outcome:
     est_rank_deficit: int
     message: str
     time_ms: float
+    reasons: list[str] = field(default_factory=list)
 
 
 @dataclass(kw_only=True)
@@ -270,6 +271,15 @@ def score_case(
     forces_ok = all(m.found and m.force_error_rel <= force_tol for m in matches)
     count_ok = len(est.contacts) == len(contacts)
     success = bool(located and forces_ok and count_ok)
+    reasons = []
+    if not all(m.found for m in matches):
+        reasons.append("contact not isolated")
+    elif not located:
+        reasons.append("point off")
+    if all(m.found for m in matches) and not forces_ok:
+        reasons.append("force off")
+    if not count_ok:
+        reasons.append(f"{len(est.contacts)} contacts estimated")
     seg = robot.link_segment
     pure_ft = all(
         est.contacts[k].method == "ft"
@@ -287,7 +297,17 @@ def score_case(
         est_rank_deficit=int(est.rank_deficit),
         message=est.message,
         time_ms=time_ms,
+        reasons=reasons,
     )
+
+
+def _count_reasons(failures: list[dict]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for f in failures:
+        for r in f["reasons"]:
+            key = "wrong number of contacts" if r.endswith("contacts estimated") else r
+            out[key] = out.get(key, 0) + 1
+    return out
 
 
 def _force_error(f_est: np.ndarray, f_true: np.ndarray) -> float:
@@ -336,6 +356,7 @@ def summarize(cases: list[_Case], method: str, max_failures: int = 50) -> dict:
                 "estimated_rank_deficit": o.est_rank_deficit,
                 "position_errors_m": [m.position_error if m.found else None for m in o.matches],
                 "ambiguous": o.ambiguous,
+                "reasons": o.reasons,
                 "message": o.message,
             }
         )
@@ -355,6 +376,7 @@ def summarize(cases: list[_Case], method: str, max_failures: int = 50) -> dict:
         "unmatched_contacts": int(sum(not m.found for o in outs for m in o.matches)),
         "silent_failures": int(sum(not o.success and not o.ambiguous for o in outs)),
         "failures_total": len(failures),
+        "failure_reasons": _count_reasons(failures),
         "failures": failures[:max_failures],
         # the failures that matter most, listed in full (up to max_failures each)
         "rd0_failures": [f for f in failures if f["rank_deficit"] == 0][:max_failures],
