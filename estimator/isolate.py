@@ -128,6 +128,8 @@ def isolate_cases(
         (robot used, estimates in case order, isolation time of each case [ms]).
     """
     config = config or EstimatorConfig()
+    if config.method == "jt":
+        ft = None  # joint torques only: the readings are not used
     if ft is not None:
         if ft_names is None:
             raise EstimatorError("ft needs ft_names")
