@@ -41,6 +41,13 @@ def main(argv: list[str] | None = None) -> int:
         except ScenarioError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+        if args.trace and not isinstance(sc.sim.sensors, str):
+            print(
+                f"error: {sc.path}: key 'sensors': --trace needs a built-in layout "
+                "(none, distal, paper); the log format records the layout by name",
+                file=sys.stderr,
+            )
+            return 2
         try:
             rep = run_scenario(sc, trace=args.trace)
         except ScenarioError as exc:

@@ -85,6 +85,11 @@ def run_scenario(
     from estimator import Estimator, EstimatorConfig
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if trace and not isinstance(sc.sim.sensors, str):
+        raise ScenarioError(
+            f"{sc.path}: key 'sensors': a trace needs a built-in sensor layout (none, distal, "
+            "paper); the log format records the layout by name"
+        )
     dur = sc.duration if duration is None else min(sc.duration, float(duration))
     robot = getattr(sc, "_robot", None)
     sim = Simulation(sc.sim, robot=robot)
@@ -424,9 +429,9 @@ def _write_trace(path, rec, robot, sc: Scenario, dt: float) -> None:
     from estimator.replay import save_log
 
     if not isinstance(sc.sim.sensors, str):
-        raise ValueError(
-            f"{sc.path}: --trace needs a built-in sensor layout (none, distal, paper); "
-            "the log format records the layout by name"
+        raise ScenarioError(
+            f"{sc.path}: key 'sensors': a trace needs a built-in sensor layout (none, distal, "
+            "paper); the log format records the layout by name"
         )
     S = len(robot.sensors)
     n = len(rec["t"])

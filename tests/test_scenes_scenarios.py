@@ -138,3 +138,29 @@ def test_list_command_prints_every_scenario():
     assert res.returncode == 0, res.stderr
     for p in SHIPPED:
         assert p.stem in res.stdout
+
+
+CUSTOM = """
+robot = "talos"
+duration = 0.35
+sensors = [{name = "knee", link = "leg_left_4_link", position = [0.0, 0.0, -0.1]},
+           {name = "lf", link = "leg_left_6_link"}, {name = "rf", link = "leg_right_6_link"}]
+[[push]]
+link = "leg_left_3_link"
+force = [-30.0, 0.0, 0.0]
+start = 0.2
+"""
+
+
+def test_custom_sensor_layout_runs_and_refuses_a_trace(tmp_path):
+    from scenes.scenario import ScenarioError
+
+    p = tmp_path / "custom.toml"
+    p.write_text(CUSTOM)
+    sc = load_scenario(p)
+    assert [s.name for s in sc._robot.sensors] == ["knee", "lf", "rf"]
+    rep = run_scenario(sc)
+    assert rep["observer_rel_error"] < 1e-6
+    assert rep["events"][0]["link_est"] == "leg_left_3_link"
+    with pytest.raises(ScenarioError, match="sensors"):
+        run_scenario(sc, trace=tmp_path / "t.npz")
