@@ -34,6 +34,22 @@ segment; root rows for the parts no sensor sees). ``by_rank_deficit_library`` gr
 rank tolerance, which may call a badly conditioned but exactly solvable case deficient; the cases
 where the two disagree for ``jt`` are in ``meta.rd_mismatches``.
 
+Output (``--json``, also the return value of ``run_ideal``): ``{"meta": {...}, "jt": {...},
+"ft": {...}}`` (the methods asked for). Each method block holds ``cases``, ``isolated`` (cases
+whose collision points were all found within ``tol``), ``success``, ``success_rate``,
+``max_position_error_m`` / ``mean_position_error_m`` (over every collision contact that got an
+isolated estimate, right or wrong), ``max_force_error_rel``, ``by_rank_deficit``
+({str(RD): {"count", "success"}}), ``mean_time_ms`` / ``max_time_ms`` (the ``StaticIsolator``
+call only), and also ``rd0_success_rate``, ``max_position_error_rd0_m``,
+``by_rank_deficit_library``, ``silent_failures`` (failed cases the estimate did not flag
+``ambiguous``), ``failure_reasons``, ``failures`` / ``rd0_failures`` / ``silent_failure_cases``
+(case index, true and estimated links, RD, message); the ft block adds ``sensed_cases``,
+``sensed_success`` and ``sensed_success_rate``. ``--plot DIR`` writes
+``fig2_<robot>_<mode>_<method>.png`` (true and estimated points drawn on the robot at its
+nominal posture, each point carried there through its own link frame) and, for pairs,
+``fig3_<robot>_pair_<method>.png`` (rigid body x rigid body grids of the success rate and the
+mean RD). ``--save-cases PATH`` writes the cases as an ``estimator.isolate`` input.
+
 Usage:
     python -m estimator.ideal single --robot talos --n 3000 --seed 0 --method both \
         --json out/single.json --plot out/plots
