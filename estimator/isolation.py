@@ -73,6 +73,9 @@ class Isolator:
         self.parents = np.array(model.parents, dtype=int)
         self.subtree = [tuple(int(j) for j in model.subtrees[j]) for j in range(model.njoints)]
         self.vidx = np.array([model.idx_vs[j] for j in range(model.njoints)], dtype=int)
+        self.row_joint = np.zeros(model.nv - 6, dtype=int)  # joint id of each joint row
+        for j in range(2, model.njoints):
+            self.row_joint[self.vidx[j] - 6] = j
         # pieces
         self.pieces = robot.collision.pieces
         self.piece_rot = [p.placement_joint.rotation.copy() for p in self.pieces]
@@ -185,10 +188,14 @@ class Isolator:
         return out
 
     def active_joints(self, tau: np.ndarray, joints) -> set[int]:
-        """Joints (ids) whose external torque exceeds the threshold."""
-        return {
-            j for j in joints if abs(tau[self.vidx[j]]) > self.joint_threshold[self.vidx[j] - 6]
-        }
+        """Joints (ids, among ``joints``) whose external torque exceeds the threshold."""
+        over = np.flatnonzero(np.abs(tau[6:]) > self.joint_threshold)
+        if over.size == 0:
+            return set()
+        hit = set(self.row_joint[over].tolist())
+        if not isinstance(joints, (set, frozenset)):
+            joints = set(joints)
+        return hit & joints
 
     def base_active(self, tau: np.ndarray) -> bool:
         """Whether the base's external wrench exceeds its threshold."""
