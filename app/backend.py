@@ -162,6 +162,9 @@ class StandInBackend:
         self._pushes[pid] = (cmd, self.time)
         return pid
 
+    def update_push(self, pid: int, force_world) -> bool:
+        return False
+
     def remove_push(self, pid: int) -> None:
         self._pushes.pop(pid, None)
 
@@ -206,7 +209,7 @@ class StandInBackend:
         return "stand-in: scenes/estimator not available, robot is not simulated"
 
 
-# Sensor noise at noise_scale = 1 (std per channel): a UI preset, not a sensor model.
+# Fallback sensor noise at noise_scale = 1 (std per channel) when scenes has no preset.
 NOISE_STD_AT_SCALE_1 = {"q": 1e-4, "v": 2e-3, "tau": 0.05, "ft": 0.3}
 
 
@@ -287,9 +290,12 @@ class SimBackend:
             )
         else:
             k = config.noise_scale
-            noise = NoiseConfig(
-                **{c: ChannelNoise(std=k * std) for c, std in NOISE_STD_AT_SCALE_1.items()}
-            )
+            if hasattr(NoiseConfig, "realistic"):  # scenes' preset, scaled
+                noise = NoiseConfig.realistic(k, config.seed)
+            else:
+                noise = NoiseConfig(
+                    **{c: ChannelNoise(std=k * std) for c, std in NOISE_STD_AT_SCALE_1.items()}
+                )
             sim_cfg = SimConfig(
                 robot=config.robot,
                 mode=config.mode,
@@ -389,6 +395,16 @@ class SimBackend:
         )
         self._push_ids.add(pid)
         return pid
+
+    def update_push(self, pid: int, force_world) -> bool:
+        """Change a running push's force; False if the push is gone (or unsupported)."""
+        if not hasattr(self.sim, "update_push"):
+            return False
+        try:
+            self.sim.update_push(pid, force_world=tuple(float(x) for x in force_world))
+        except KeyError:
+            return False
+        return True
 
     def remove_push(self, pid: int) -> None:
         self.sim.remove_push(pid)

@@ -455,6 +455,13 @@ class SimLoop:
             if req.link not in self._link_set():
                 return False
             f = drag_force(req.grab_world, req.pointer_world, self._settings)
+            old = self._drags.get(req.client_id)
+            if old is not None and old in self._pushes and b.update_push(old, f):
+                pv = self._pushes[old]
+                if pv.link == req.link:
+                    self._pushes[old] = dataclasses.replace(pv, force_world=np.asarray(f, float))
+                    self._last_event = f"drag on {req.link}: {np.linalg.norm(f):.0f} N"
+                    return False
             old = self._drags.pop(req.client_id, None)
             if old is not None:
                 self._remove_push(old)

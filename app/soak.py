@@ -18,7 +18,7 @@ from app import requests as rq
 from app.aim import ray_onto_link
 from app.backend import BackendConfig
 from app.server import App
-from app.wsclient import ScriptedClient
+from app.wsclient import ProcessClient
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -83,7 +83,7 @@ def run_soak(
     """Run the app with a scripted client clicking random links; returns the report."""
     rng = random.Random(seed)
     app = App(BackendConfig(robot=robot), port=port, verbose=False)
-    client = ScriptedClient(app.url)
+    client = ProcessClient(app.url)  # its own process, like a browser
     try:
         client.connect()
         client.send_camera((2.3, 1.5, 1.5), (0.0, 0.0, 0.85))

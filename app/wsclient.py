@@ -193,3 +193,79 @@ class ScriptedClient:
                 pass
         self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(timeout=5)
+
+
+def _client_process(url: str, conn) -> None:
+    client = ScriptedClient(url)
+    try:
+        while True:
+            try:
+                name, args = conn.recv()
+            except EOFError:
+                return
+            if name == "close":
+                conn.send(None)
+                return
+            try:
+                conn.send(("ok", getattr(client, name)(*args)))
+            except Exception as exc:  # report, keep serving
+                conn.send(("error", repr(exc)))
+    finally:
+        client.close()
+
+
+class ProcessClient:
+    """A ScriptedClient running in its own process (like a browser: it does not share the
+    server's interpreter lock). Same methods; each call is a round trip over a pipe."""
+
+    def __init__(self, url: str):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_client_process, args=(url, child), daemon=True)
+        self._proc.start()
+        child.close()
+
+    def _call(self, name: str, *args):
+        self._conn.send((name, args))
+        status, value = self._conn.recv()
+        if status == "error":
+            raise RuntimeError(f"scripted client {name} failed: {value}")
+        return value
+
+    def connect(self, timeout: float = 20.0) -> None:
+        self._call("connect", timeout)
+
+    def send_camera(self, position, look_at) -> None:
+        self._call("send_camera", tuple(position), tuple(look_at))
+
+    def click_node(self, name: str, ray_origin, ray_direction) -> None:
+        self._call(
+            "click_node", name, tuple(map(float, ray_origin)), tuple(map(float, ray_direction))
+        )
+
+    def drag_node(self, phase: str, name: str, start, end, modifier="cmd/ctrl") -> None:
+        self._call(
+            "drag_node", phase, name, tuple(map(float, start)), tuple(map(float, end)), modifier
+        )
+
+    def all_text(self) -> str:
+        return self._call("all_text")
+
+    def pose_rate_hz(self, name: str, window_s: float = 2.0) -> float:
+        return self._call("pose_rate_hz", name, window_s)
+
+    def scene_rate_hz(self, window_s: float = 3.0) -> float:
+        return self._call("scene_rate_hz", window_s)
+
+    def close(self) -> None:
+        try:
+            self._conn.send(("close", ()))
+            self._conn.recv()
+        except (EOFError, OSError, BrokenPipeError):
+            pass
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5)

@@ -126,6 +126,15 @@ def test_ctrl_drag_pushes_along_the_drag_and_a_closing_browser_ends_the_push(app
     f, drags = wait_for(app, lambda f: [p for p in f.pushes if p.origin == "drag"], timeout=10)
     assert drags
     np.testing.assert_allclose(drags[0].force_world, [0.0, 0.0, 30.0], atol=1e-6)  # 300 N/m
+    c.drag_node("update", f"/robot/{LINK}", hit, hit + np.array([0.0, 0.0, 0.2]))
+    f, longer = wait_for(
+        app,
+        lambda f: [p for p in f.pushes if p.origin == "drag" and p.force_world[2] > 59.0],
+        timeout=10,
+    )
+    assert longer and longer[0].pid == drags[0].pid  # same push, force grown with the drag
+    np.testing.assert_allclose(longer[0].force_world, [0.0, 0.0, 60.0], atol=1e-6)
+    assert len([p for p in f.pushes if p.origin == "drag"]) == 1
     c.close()  # mid-drag: no "end" sent by the client
     f, gone = wait_for(app, lambda f: not [p for p in f.pushes if p.origin == "drag"], timeout=10)
     assert gone, "the drag push outlived the browser that made it"
