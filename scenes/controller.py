@@ -23,10 +23,8 @@ from .robots import RobotSimData
 
 MOTIONS = ("none", "wave", "squat")
 GAIN_BOUND_HZ = 10.0
-BALANCE_FILTER = 0.01  # [s] low-pass of the measured CoP disturbance
-BALANCE_OMEGA = 25.0  # [rad/s] bandwidth of the pelvis shift
 BALANCE_LIMIT = 0.12  # [m] largest pelvis shift
-BALANCE_DEADBAND = 0.03  # [m] CoP disturbance ignored (a 20 N push at chest height)
+# bandwidth, dead band and filter time come from RobotSimData.balance
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -162,6 +160,7 @@ class StandingController:
         self.torque_limits = torque_limits
         self.balance = self.contact_ff and balance
         self.delta = np.zeros(2)  # pelvis offset over the feet [m], world x y
+        self.balance_omega, self.balance_deadband, self.balance_filter = sim_data.balance
         self.delta_rate = np.zeros(2)
         self.disturbance = np.zeros(2)
         self._com_hist: list[tuple[float, float, float]] = []
@@ -215,19 +214,20 @@ class StandingController:
         k = (z1 / 9.81) / (dt * dt)
         dist_x = cop_x - x1 + k * (x2 - 2.0 * x1 + x0)
         dist_y = cop_y - y1 + k * (y2 - 2.0 * y1 + y0)
-        a = dt / (BALANCE_FILTER + dt)
+        a = dt / (self.balance_filter + dt)
         dx, dy = self.disturbance
         dx += a * (dist_x - dx)
         dy += a * (dist_y - dy)
         self.disturbance[:] = (dx, dy)
         # dead band: at rest the estimate only carries modelling noise, which the shift would
         # otherwise amplify into a sway
-        tx = -math.copysign(max(abs(dx) - BALANCE_DEADBAND, 0.0), dx)
-        ty = -math.copysign(max(abs(dy) - BALANCE_DEADBAND, 0.0), dy)
+        band = self.balance_deadband
+        tx = -math.copysign(max(abs(dx) - band, 0.0), dx)
+        ty = -math.copysign(max(abs(dy) - band, 0.0), dy)
         n = math.hypot(tx, ty)
         if n > BALANCE_LIMIT:
             tx, ty = tx * BALANCE_LIMIT / n, ty * BALANCE_LIMIT / n
-        w = BALANCE_OMEGA
+        w = self.balance_omega
         px, py = self.delta
         vx, vy = self.delta_rate
         vx += dt * (w * w * (tx - px) - 2.0 * w * vx)

@@ -24,6 +24,8 @@ class RobotSimData:
         gains: (regex on the joint name, kp [N m/rad], kd [N m s/rad]); first match wins.
         arm_wave: joint name -> amplitude weight for the "wave" motion.
         squat: joint name -> weight for the "squat" motion (hip, knee, ankle pitch).
+        balance: (pelvis-shift bandwidth [rad/s], CoP dead band [m], CoP filter time [s]) of
+            the standing balance, tuned per robot on the push tests.
     """
 
     feet: tuple[str, ...]
@@ -31,6 +33,7 @@ class RobotSimData:
     gains: tuple[tuple[str, float, float], ...]
     arm_wave: dict[str, float]
     squat: dict[str, float]
+    balance: tuple[float, float, float] = (25.0, 0.03, 0.01)
 
     def gain_for(self, joint: str) -> tuple[float, float]:
         """Nominal (kp, kd) of a joint before the inertia bound."""
@@ -102,6 +105,7 @@ def sim_data_for(robot) -> RobotSimData:
                 "leg_right_4_joint": 2.0,
                 "leg_right_5_joint": -1.0,
             },
+            balance=(40.0, 0.02, 0.005),
         )
     if robot.name == "g1":
         return RobotSimData(

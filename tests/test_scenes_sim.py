@@ -20,6 +20,7 @@ def _push_and_watch(sim, link, force, seconds=1.5):
     [
         ("torso_2_link", (0.0, 100.0, 0.0)),
         ("torso_2_link", (-100.0, 0.0, 0.0)),
+        ("torso_2_link", (80.0, 0.0, 0.0)),
         ("arm_left_4_link", (-100.0, 0.0, 0.0)),
         ("leg_left_4_link", (-50.0, 0.0, 0.0)),
         ("leg_right_3_link", (0.0, 50.0, 0.0)),
