@@ -5,8 +5,8 @@ between the base and i only, so the contact body is the *last joint over thresho
 branch of the tree (a leaf of the active set). With the stacked world-origin Jacobians J_C of the
 hypothesised contact bodies, ``tau = J_C^T W`` gives each body's wrench W = (f, m_O); the line of
 action ``x = (f x m_O)/|f|^2 + lambda f/|f|`` is intersected with the collision pieces, and the
-pushing choice takes the entry point (smallest lambda). If the line misses the body, the bodies
-following it are tried (their joints were below threshold). The rank deficit
+pushing choice takes the entry point (smallest lambda) over the body and the bodies following
+it whose joints stayed below threshold (the correction along the following links). The rank deficit
 ``RD = 6 Nc - rank(J_C)`` says whether the stacked problem has a unique answer.
 
 F/T path: each sensor segment's external wrench comes from load compensation; its line of action
@@ -368,12 +368,10 @@ class Isolator:
             following = self.pieces_following(
                 c.joint, active, {x.joint for x in cands}, allowed_links
             )
-            own = [i for i in following if self.pieces[i].joint_id == c.joint]
-            point, piece, x0, d, pure = self.isolate_line(wk, own)
-            if point is None:  # correction along the following links
-                point, piece, x0, d, pure = self.isolate_line(
-                    wk, [i for i in following if self.pieces[i].joint_id != c.joint]
-                )
+            # the body and the following bodies whose joints stayed quiet (the paper's
+            # correction along the following links); a pushing force comes from outside, so the
+            # first surface its line enters (smallest lambda) is the contact
+            point, piece, x0, d, pure = self.isolate_line(wk, following)
             if point is None:
                 ambiguous = True
                 messages.append(
@@ -575,9 +573,10 @@ class Isolator:
         """Contact of one sensor segment from its external wrench (moment about the sensor).
 
         With ``body_hint`` (the body of the last joint over threshold inside the segment) the
-        line of action is intersected with that body first, then with the bodies following it
-        whose joints stayed below threshold, and last with the whole segment (smallest lambda).
-        Without a hint the whole segment is searched.
+        line of action is intersected with that body and the bodies following it whose joints
+        stayed below threshold (smallest lambda: a pushing force enters the first surface on
+        its line); if that misses, with the whole segment. Without a hint the whole segment is
+        searched.
         """
         known = self.known_segments.get(sensor_name)
         if known is not None:
@@ -604,11 +603,7 @@ class Isolator:
         point = None
         if body_hint is not None:
             following = self.pieces_following(body_hint, set(active), set(), allowed)
-            own = [i for i in following if self.pieces[i].joint_id == body_hint]
-            point, piece, x0, d, pure = self.isolate_line(w0, own)
-            if point is None:
-                rest = [i for i in following if self.pieces[i].joint_id != body_hint]
-                point, piece, x0, d, pure = self.isolate_line(w0, rest)
+            point, piece, x0, d, pure = self.isolate_line(w0, following)
         if point is None:
             point, piece, x0, d, pure = self.isolate_line(
                 w0, self.segment_pieces.get(sensor_name, [])

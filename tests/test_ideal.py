@@ -221,11 +221,6 @@ _CONTACTS_2348 = [
 ]  # fmt: skip
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="isolation tries the candidate body's own pieces before the following bodies, so a "
-    "push entering a quiet child first is placed behind it on the parent (reported to the lead)",
-)
 def test_push_on_a_body_behind_a_quiet_joint_is_placed_on_that_body_or_flagged(talos_paper):
     from estimator import StaticIsolator
     from estimator.ideal import _ideal_config
