@@ -115,10 +115,11 @@ class _Analyser:
             w_d = np.concatenate(
                 [f_w, turned[:, 1] + np.einsum("ijk,sj,sk->si", _EPS, pos, f_w)], 1
             )
+            # the observer-matched copy must not carry the extra smoothing lag
+            w_d_lag = w_d if lag is None else lag(w_d)
             if smooth is not None:
                 w_d = smooth(w_d)
             w_seg = self.comp.segment_matrix @ w_d
-            w_d_lag = w_d if lag is None else lag(w_d)
             w_seg_lag = self.comp.segment_matrix @ w_d_lag
             jt_all = iso.data.J.T  # (nv, 6) per column block: world Jacobian columns
             tau_res = tau_ext - ((jt_all @ w_d_lag[self.top].T) * self.top_masks).sum(axis=1)
