@@ -55,6 +55,7 @@ class Isolator:
         self.config = config
         self.model = robot.model
         self.data = robot.model.createData()
+        self._jac_cache: dict[int, np.ndarray] = {}
         model = self.model
         nj = robot.nj
         thr = np.broadcast_to(np.asarray(config.joint_threshold, dtype=float), (nj,))
@@ -130,6 +131,7 @@ class Isolator:
     def update_kinematics(self, q: np.ndarray) -> None:
         """Joint placements and Jacobians at q (call before the queries below)."""
         pin.computeJointJacobians(self.model, self.data, q)
+        self._jac_cache = {}
 
     def joint_poses(self, joints) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (n, 3, 3) and positions (n, 3) of the given joint frames."""
@@ -169,8 +171,13 @@ class Isolator:
         return bool(np.all(np.abs(tau_ext[idx] - pred) <= self.row_threshold[idx]))
 
     def jacobian_world(self, joint: int) -> np.ndarray:
-        """(6, nv) Jacobian of the body's spatial velocity at the world origin."""
-        return pin.getJointJacobian(self.model, self.data, joint, pin.ReferenceFrame.WORLD)
+        """(6, nv) Jacobian of the body's spatial velocity at the world origin (read-only)."""
+        jac = self._jac_cache.get(joint)
+        if jac is None:
+            jac = pin.getJointJacobian(self.model, self.data, joint, pin.ReferenceFrame.WORLD)
+            jac.flags.writeable = False
+            self._jac_cache[joint] = jac
+        return jac
 
     def link_point_world(self, link: str, point_link: np.ndarray) -> np.ndarray:
         """A point given in a link frame, in the world frame."""
