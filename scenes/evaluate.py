@@ -120,10 +120,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="small sizes (a few minutes)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
+    parser.add_argument(
+        "--render-only",
+        action="store_true",
+        help="rebuild tables, plots and EVALUATION.md from OUT/evaluation.json (no runs)",
+    )
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
-    run_evaluation(args.out, quick=args.quick, workers=args.workers)
+    if args.render_only:
+        path = args.out / "evaluation.json"
+        if not path.exists():
+            parser.error(f"--render-only needs {path}")
+        doc = json.loads(path.read_text())
+        write_report({"meta": doc["meta"], "experiments": doc["experiments"]}, args.out)
+    else:
+        run_evaluation(args.out, quick=args.quick, workers=args.workers)
     print(f"wrote {args.out / 'EVALUATION.md'} and {args.out / 'evaluation.json'}")
     return 0
 

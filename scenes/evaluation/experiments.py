@@ -11,7 +11,7 @@ from dataclasses import replace
 
 from .dynamic import REALISTIC, NoiseSpec, PushSpec, RunSpec
 
-IDEAL_SIZES_FULL = {"talos": (3000, 5000, 5000), "g1": (200, 300, 300)}
+IDEAL_SIZES_FULL = {"talos": (3000, 5000, 5000), "g1": (1000, 2000, 2000)}
 IDEAL_SIZES_QUICK = {"talos": (40, 40, 40), "g1": (15, 15, 15)}
 IDEAL_MODES = ("single", "pair", "manip")
 THRESH_1E3 = {
@@ -99,7 +99,7 @@ def _sweep_base(quick: bool, seed: int) -> RunSpec:
     sched = push_schedule(pushes, warm, on, gap)
     return RunSpec(
         seed=seed,
-        duration=warm + len(pushes) * (on + gap) + (0.0 if quick else 0.2),
+        duration=warm + len(pushes) * (on + gap) + (0.0 if quick else 1.5),
         pushes=sched,
         variants=SWEEP_VARIANTS,
         warmup=warm,
@@ -164,7 +164,7 @@ def build_tasks(quick: bool, plot_dir: str) -> list[tuple[str, str, str, dict]]:
     # ---- 3. sensor table (static)
     from .static import SITUATIONS, TABLE_ROWS
 
-    n_tab = 8 if quick else 100
+    n_tab = 8 if quick else 500
     for sit in SITUATIONS:
         for layout, method in TABLE_ROWS:
             tasks.append(
@@ -206,7 +206,7 @@ def build_tasks(quick: bool, plot_dir: str) -> list[tuple[str, str, str, dict]]:
                 ("sweeps", f"{kind}/{lv:g}", "run", {"spec": replace(base, pushes=pushes)})
             )
     # ---- 5. adaptive thresholds under realistic noise
-    warm, idle = (0.3, 0.3) if quick else (1.0, 8.0)
+    warm, idle = (0.3, 0.3) if quick else (1.0, 20.0)
     on, gap = (0.2, 0.2) if quick else (0.3, 0.3)
     pushes = PUSHES_4[:1] if quick else PUSHES_4
     tasks.append(
@@ -231,26 +231,28 @@ def build_tasks(quick: bool, plot_dir: str) -> list[tuple[str, str, str, dict]]:
             },
         )
     )
-    # ---- 6. numbers to beat: single pushes, realistic noise
+    # ---- 6. numbers to beat: single pushes, realistic noise, one fresh simulation per push
+    # (a long sequence of pushes on one standing robot ends in a fall)
     pushes = PUSHES_8[2:4] if quick else PUSHES_8
-    warm, on, gap = (0.3, 0.25, 0.25) if quick else (1.0, 0.4, 0.4)
-    tasks.append(
-        (
-            "target",
-            "realistic",
-            "run",
-            {
-                "spec": RunSpec(
-                    seed=6,
-                    duration=warm + len(pushes) * (on + gap),
-                    pushes=push_schedule(pushes, warm, on, gap),
-                    noise=REALISTIC,
-                    variants=SWEEP_VARIANTS,
-                    warmup=warm,
-                )
-            },
+    warm, on, tail = (0.3, 0.25, 0.1) if quick else (1.0, 0.4, 0.2)
+    for i, push in enumerate(pushes):
+        tasks.append(
+            (
+                "target",
+                f"push{i}",
+                "run",
+                {
+                    "spec": RunSpec(
+                        seed=60 + i,
+                        duration=warm + on + tail,
+                        pushes=push_schedule((push,), warm, on, 0.0),
+                        noise=REALISTIC,
+                        variants=SWEEP_VARIANTS,
+                        warmup=warm,
+                    )
+                },
+            )
         )
-    )
     order = {
         "adaptive": 0,
         "ideal": 1,

@@ -286,23 +286,24 @@ def build_tables(ex: dict) -> list[dict]:
             )
         )
     if "target" in ex:
-        r = ex["target"]["realistic"]
+        runs = [ex["target"][k] for k in sorted(ex["target"], key=lambda k: int(k[4:]))]
         rows = []
         for m in ("jt", "ft"):
-            v = r["variants"][m]
-            p, f = v["position_error_median_m"], v["force_error_median"]
+            evs = [e for r in runs for e in r["variants"][m]["events"]]
+            p = _median([e["position_error_median_m"] for e in evs])
+            f = _median([e["force_error_median"] for e in evs])
             ok = p is not None and f is not None and p <= 0.02 and f <= 0.05
             rows.append(
                 [
                     METHOD_LABEL[m],
-                    v["n_events"],
+                    len(evs),
+                    sum(e["detect_delay_ms"] is not None for e in evs),
                     _cm(p),
-                    _cm(v["position_error_event_median_m"]),
                     _pct(f),
-                    _cm(v["position_error_smoothed_m"]),
-                    _pct(v["force_error_smoothed"]),
-                    _pct(v["wrong_link_rate"]),
-                    _pct(v["miss_rate"]),
+                    _cm(_median([e["position_error_smoothed_m"] for e in evs])),
+                    _pct(_median([e["force_error_smoothed"] for e in evs])),
+                    _pct(_median([e["wrong_link_rate"] for e in evs])),
+                    _pct(_median([e["miss_rate"] for e in evs])),
                     "yes" if ok else "no",
                 ]
             )
@@ -310,12 +311,13 @@ def build_tables(ex: dict) -> list[dict]:
             _table(
                 "target",
                 "Numbers to beat: single pushes on TALOS standing with realistic noise "
-                "(target: median position error <= 2 cm, force error <= 5 %)",
+                "(target: median position error <= 2 cm, force error <= 5 %); medians over "
+                "the pushes of each push's median",
                 [
                     "path",
                     "pushes",
+                    "detected",
                     "median position error [cm]",
-                    "median of per-push medians [cm]",
                     "median force error [%]",
                     "10 ms average: position error [cm]",
                     "10 ms average: force error [%]",
@@ -328,7 +330,7 @@ def build_tables(ex: dict) -> list[dict]:
         )
         rows = []
         for m in ("jt", "ft"):
-            for e in r["variants"][m]["events"]:
+            for e in (e for r in runs for e in r["variants"][m]["events"]):
                 rows.append(
                     [
                         METHOD_LABEL[m],
@@ -363,6 +365,11 @@ def build_tables(ex: dict) -> list[dict]:
     return tables
 
 
+def _median(xs):
+    a = [x for x in xs if x is not None]
+    return float(np.median(a)) if a else None
+
+
 def _levels(sw: dict, kind: str) -> list[tuple[float, dict]]:
     out = [(0.0, sw["baseline"])] if "baseline" in sw else []
     for key, r in sw.items():
@@ -372,6 +379,13 @@ def _levels(sw: dict, kind: str) -> list[tuple[float, dict]]:
 
 
 # ------------------------------------------------------------------------------------ markdown
+def _direction(d) -> str:
+    names = {0: ("back", "front"), 1: ("right", "left"), 2: ("below", "above")}
+    k = int(np.argmax(np.abs(d)))
+    # the push comes from the side it moves away from
+    return names[k][0] if d[k] > 0 else names[k][1]
+
+
 def fmt_cell(x) -> str:
     """How a table cell is printed."""
     if x is None:
@@ -461,9 +475,11 @@ def render_markdown(doc: dict) -> str:
             "The paper's setting: observer at 1 kHz with K_O = 500, half-sine pulse of 20 ms "
             "(half of a 40 ms cycle), every threshold 0.001 N / N m, perfect sensors. "
             "**Floating** is the paper's free-space setting (no gravity, no floor). On the "
-            "**standing** robot the 0.001 thresholds are not attainable: the base residual "
-            "carries ~0.1 N of contact-solver residue, so the standing rows show permanent "
-            "false alarms (the `false alarms` column counts rising edges while idle). "
+            "**standing** robot the 0.001 thresholds are not attainable: with exact data the "
+            "residual on the base and the legs still exceeds 0.001 N / N m while the robot "
+            "stands (unisolated base detections of ~0.1 N), so the standing rows carry "
+            "spurious detections (`false alarms` counts alarm episodes in idle time) and "
+            "long 'seen after the end' times. "
             "Variants: `jt` / `ft` with the default finite-difference acceleration (exact, "
             "one sample late), `*_observer_acc` with the paper's observer-based acceleration "
             "qdd_hat = M^-1 (tau - n + r). Detection delay counts from the first tick of "
@@ -531,17 +547,22 @@ def render_markdown(doc: dict) -> str:
             out.append(f"![{name}](plots/{name})\n")
     if "target" in t:
         out.append("## 6. Numbers to beat\n")
-        r = ex["target"]["realistic"]
+        runs = list(ex["target"].values())
+        pushes = [p for r in runs for p in r["spec"]["pushes"]]
+        errors = [x for r in runs for x in r["setup_errors"]]
         out.append(
             f"TALOS standing, paper layout, realistic noise, adaptive thresholds; "
-            f"{len(r['spec']['pushes'])} single pushes one after another "
-            f"({r['spec']['pushes'][0]['duration_s']:g} s each, 40-60 N) on "
-            + ", ".join(sorted({p["link"] for p in r["spec"]["pushes"]}))
-            + ". Errors are medians over every scored tick (per-tick estimates, no filtering). "
-            "The '10 ms average' columns score a causal moving average of the matched "
-            "estimates over the last 10 scored ticks instead (an output filter the estimator "
-            "does not have; it would add ~5 ms of lag). 'target met' judges the per-tick "
-            "figures.\n"
+            f"{len(pushes)} single pushes, each in a fresh simulation after a "
+            f"{runs[0]['spec']['warmup_s']:g} s warm-up ({pushes[0]['duration_s']:g} s, "
+            "40-60 N) on "
+            + ", ".join(f"{p['link']} (from {_direction(p['direction'])})" for p in pushes)
+            + ". Errors are per-tick estimates (no filtering); each push's median, then "
+            "the median over the pushes. The '10 ms average' columns score a causal moving "
+            "average of the matched estimates over the last 10 scored ticks instead (an "
+            "output filter the estimator does not have; it would add ~5 ms of lag). "
+            "'target met' judges the per-tick figures."
+            + (f" Setup problems: {'; '.join(errors)}." if errors else "")
+            + "\n"
         )
         out.append(table_markdown(t["target"]))
         out.append(table_markdown(t["target_pushes"]))
