@@ -149,13 +149,14 @@ class Isolator:
         return mask
 
     def segment_internal(self, sensor_name, tau_ext, children) -> tuple[np.ndarray, set[int]]:
-        """Internal joint torques of a segment minus the subtrees beyond it, and the active set."""
+        """(nv,) torques with the subtrees beyond the segment removed on its internal rows (the
+        other rows are left as they are), and the active internal joints."""
         joints = self.segment_joints[sensor_name]
         idx = self.segment_rows_internal[sensor_name]
-        internal = tau_ext[idx].copy()
+        internal = tau_ext.copy()
         for joint, w in children:
-            internal -= self.jacobian_world(joint)[:, idx].T @ w
-        over = np.abs(internal) > self.row_threshold[idx]
+            internal[idx] -= self.jacobian_world(joint)[:, idx].T @ w
+        over = np.abs(internal[idx]) > self.row_threshold[idx]
         active = {j for j, on in zip(joints, over, strict=True) if on}
         return internal, active
 
@@ -209,8 +210,17 @@ class Isolator:
         return bool(np.any(np.abs(tau[:6]) > self.base_threshold))
 
     # ------------------------------------------------------------------ geometry
-    def intersect(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> tuple[float, int]:
-        """Smallest entry lambda of the line x0 + lam d over the given pieces, and the piece."""
+    def intersect(self, x0: np.ndarray, d: np.ndarray, piece_ids, accept=None) -> tuple[float, int]:
+        """Smallest entry lambda of the line x0 + lam d over the given pieces, and the piece.
+
+        ``accept(body_joint)`` may veto a body: then the next entry along the line is taken.
+        """
+        if accept is not None:
+            hits = self.intersect_all(x0, d, piece_ids)
+            for lam, i in hits:
+                if accept(self.pieces[i].joint_id):
+                    return lam, i
+            return _NO_HIT
         best = _NO_HIT
         oMi = self.data.oMi
         for i in piece_ids:
@@ -228,6 +238,43 @@ class Isolator:
                 best = (hit[0], i)
         return best
 
+    def intersect_all(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple[float, int]]:
+        """Every (entry lambda, piece) of the line over the given pieces, nearest first."""
+        out = []
+        oMi = self.data.oMi
+        for i in piece_ids:
+            p = self.pieces[i]
+            mj = oMi[p.joint_id]
+            rot = mj.rotation @ self.piece_rot[i]
+            pos = mj.rotation @ self.piece_pos[i] + mj.translation
+            rel = x0 - pos
+            along = rel @ d
+            if rel @ rel - along * along > self.piece_radius[i] ** 2:
+                continue
+            hit = line_piece_interval(p, rot.T @ rel, rot.T @ d)
+            if hit is not None:
+                out.append((hit[0], i))
+        out.sort()
+        return out
+
+    def quiet_consistent(self, candidate: int, body: int, wrench_origin, tau: np.ndarray) -> bool:
+        """Whether a wrench on ``body`` (beyond ``candidate``) agrees with the quiet joints.
+
+        The joints between the candidate body and ``body`` were below threshold; the wrench
+        placed on ``body`` must predict their measured torques within the threshold.
+        """
+        if body == candidate:
+            return True
+        path = []
+        j = body
+        while j != candidate and j > 0:
+            path.append(self.vidx[j])
+            j = int(self.parents[j])
+        if not path:
+            return True
+        pred = self.jacobian_world(body)[:, path].T @ wrench_origin
+        return bool(np.all(np.abs(pred - tau[path]) <= self.row_threshold[path]))
+
     def pieces_in_subtree(self, joint: int, allowed: set[str] | None) -> list[int]:
         """Pieces of the body and every body beyond it (optionally limited to some links)."""
         out = []
@@ -238,10 +285,11 @@ class Isolator:
         return out
 
     def isolate_line(
-        self, wrench_origin: np.ndarray, piece_ids
+        self, wrench_origin: np.ndarray, piece_ids, accept=None
     ) -> tuple[np.ndarray | None, int, np.ndarray, np.ndarray, np.ndarray]:
         """Contact point of a pushing force with the wrench (f, m about world origin).
 
+        ``accept(body_joint)`` may veto bodies (see ``intersect``).
         Returns (point or None, piece index or -1, line point, line direction, pure moment).
         """
         f, m = wrench_origin[:3], wrench_origin[3:]
@@ -252,7 +300,7 @@ class Isolator:
         d = f / fn
         x0 = _cross3(f, m) / (fn * fn)
         pure = (m @ d) * d
-        lam, piece = self.intersect(x0, d, piece_ids)
+        lam, piece = self.intersect(x0, d, piece_ids, accept)
         if piece < 0:
             return None, -1, x0, d, pure
         return x0 + lam * d, piece, x0, d, pure
@@ -378,7 +426,11 @@ class Isolator:
             # the body and the following bodies whose joints stayed quiet (the paper's
             # correction along the following links); a pushing force comes from outside, so the
             # first surface its line enters (smallest lambda) is the contact
-            point, piece, x0, d, pure = self.isolate_line(wk, following)
+            point, piece, x0, d, pure = self.isolate_line(
+                wk,
+                following,
+                accept=lambda b, c=c, wk=wk: self.quiet_consistent(c.joint, b, wk, tau),
+            )
             if point is None:
                 ambiguous = True
                 messages.append(
@@ -576,6 +628,7 @@ class Isolator:
         sensor_origin: np.ndarray,
         body_hint: int | None = None,
         active: set[int] = frozenset(),
+        internal_tau: np.ndarray | None = None,
     ) -> ContactEstimate:
         """Contact of one sensor segment from its external wrench (moment about the sensor).
 
@@ -610,7 +663,13 @@ class Isolator:
         point = None
         if body_hint is not None:
             following = self.pieces_following(body_hint, set(active), set(), allowed)
-            point, piece, x0, d, pure = self.isolate_line(w0, following)
+            accept = None
+            if internal_tau is not None:
+
+                def accept(b):
+                    return self.quiet_consistent(body_hint, b, w0, internal_tau)
+
+            point, piece, x0, d, pure = self.isolate_line(w0, following, accept)
         if point is None:
             point, piece, x0, d, pure = self.isolate_line(
                 w0, self.segment_pieces.get(sensor_name, [])

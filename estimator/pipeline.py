@@ -157,11 +157,16 @@ class _Analyser:
                         )
                     contacts.append(single)
                     continue
-                _, inner_active = iso.segment_internal(s.name, tau_ext, children)
+                inner_tau, inner_active = iso.segment_internal(s.name, tau_ext, children)
                 leaves = iso.leaves(inner_active)
                 hint = leaves[0] if len(leaves) == 1 else (s.joint_id if not leaves else None)
                 single = iso.ft_segment_contact(
-                    s.name, seg_local[i], origins[i], body_hint=hint, active=inner_active
+                    s.name,
+                    seg_local[i],
+                    origins[i],
+                    body_hint=hint,
+                    active=inner_active,
+                    internal_tau=inner_tau,
                 )
                 if (
                     len(leaves) <= 1

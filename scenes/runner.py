@@ -97,6 +97,9 @@ def run_scenario(
     settings = {**sc.estimator, **(estimator_config or {})}
     if sc.sim.mode == "floating":
         settings.setdefault("gravity", (0.0, 0.0, 0.0))
+    if sc.sim.mode == "standing":
+        # the soles stand on the floor: estimate them as end-effector wrenches, not collisions
+        settings.setdefault("known_contacts", tuple(link for link, _ in robot.end_effectors[:2]))
     cfg = EstimatorConfig(dt=sc.sim.dt, **settings)
     est = Estimator(robot, cfg)
     dt = sc.sim.dt
