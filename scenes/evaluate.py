@@ -37,6 +37,21 @@ def _commit() -> str:
         return "unknown"
 
 
+def _dirty() -> list[str]:
+    """Files of the package with uncommitted changes when the run starts."""
+    try:
+        out = subprocess.run(
+            ["git", "status", "--porcelain", "--", "estimator", "scenes"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent.parent,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return []
+    return sorted(line[3:] for line in out.splitlines() if line.strip())
+
+
 def _json_default(x):
     import numpy as np
 
@@ -60,6 +75,10 @@ def _clean(x):
 
 def write_report(doc: dict, out: Path) -> None:
     """Tables + markdown from ``doc`` (which must hold ``experiments`` and ``meta``)."""
+    # the raw results first: a rendering error must not lose a long run (see --render-only)
+    (out / "evaluation.json").write_text(
+        json.dumps(_clean(doc), indent=1, default=_json_default, allow_nan=False) + "\n"
+    )
     doc["plots"] = make_plots(doc, out / "plots")
     doc["tables"] = build_tables(doc["experiments"])
     (out / "evaluation.json").write_text(
@@ -75,6 +94,8 @@ def run_evaluation(out: Path, *, quick: bool, workers: int, log=print) -> dict:
     (out / "plots").mkdir(parents=True, exist_ok=True)
     tasks = build_tasks(quick, str(out / "plots"))
     started = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    commit = _commit()  # the code the workers import (taken before they start)
+    dirty = _dirty()
     t0 = time.perf_counter()
     experiments: dict[str, dict] = {}
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -104,7 +125,8 @@ def run_evaluation(out: Path, *, quick: bool, workers: int, log=print) -> dict:
         "meta": {
             "quick": quick,
             "workers": workers,
-            "commit": _commit(),
+            "commit": commit,
+            "uncommitted_files": dirty,
             "started_utc": started,
             "wall_time_s": time.perf_counter() - t0,
             "tasks": len(tasks),

@@ -68,7 +68,7 @@ def test_quick_report_compares_both_paths_in_every_sweep(quick_report):
     for t in doc["tables"]:
         if t["id"].startswith("sweep_") or t["id"] == "target":
             paths = {r[t["columns"].index("path")] for r in t["rows"]}
-            assert paths == {"jt (joint torques)", "F/T (auto)"}, t["id"]
+            assert {"jt (joint torques)", "F/T (auto)"} <= paths, t["id"]
 
 
 def test_committed_report_tables_equal_the_committed_json():

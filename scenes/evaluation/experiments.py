@@ -23,6 +23,11 @@ THRESH_1E3 = {
 }
 ADAPTIVE = {"adaptive_thresholds": True}
 SWEEP_VARIANTS = (("jt", {"method": "jt", **ADAPTIVE}), ("ft", {"method": "auto", **ADAPTIVE}))
+# the estimator's optional low-pass on the compensated F/T wrenches (EstimatorConfig)
+FILTERED_VARIANTS = (
+    ("ft_filter5ms", {"method": "auto", **ADAPTIVE, "wrench_filter_time": 0.005}),
+    ("ft_filter10ms", {"method": "auto", **ADAPTIVE, "wrench_filter_time": 0.01}),
+)
 
 # (link, approach direction, magnitude [N]) of the pushes used on TALOS standing; every approach
 # is clear (the push point is the first robot surface along the line, checked at run time)
@@ -225,6 +230,7 @@ def build_tasks(quick: bool, plot_dir: str) -> list[tuple[str, str, str, dict]]:
                         ("jt_adaptive", {"method": "jt", **ADAPTIVE}),
                         ("ft_fixed", {"method": "auto"}),
                         ("ft_adaptive", {"method": "auto", **ADAPTIVE}),
+                        ("ft_adaptive_filter5ms", dict(FILTERED_VARIANTS[0][1])),
                     ),
                     warmup=warm,
                 )
@@ -247,7 +253,7 @@ def build_tasks(quick: bool, plot_dir: str) -> list[tuple[str, str, str, dict]]:
                         duration=warm + on + tail,
                         pushes=push_schedule((push,), warm, on, 0.0),
                         noise=REALISTIC,
-                        variants=SWEEP_VARIANTS,
+                        variants=SWEEP_VARIANTS + FILTERED_VARIANTS,
                         warmup=warm,
                     )
                 },
