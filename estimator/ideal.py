@@ -420,6 +420,9 @@ def _ideal_config(method: str, known: tuple[str, ...]) -> EstimatorConfig:
         sensor_force_threshold=t,
         sensor_moment_threshold=t,
         known_contacts=known,
+        # exact data: no noise to hide behind, so numerical tolerances only
+        rank_tolerance=1e-9,
+        max_pure_moment_lever=1e-6,
     )
 
 

@@ -359,19 +359,27 @@ class Isolator:
                 options.update(self._ancestors(j))
             options = sorted(b for b in options - have if self._body_allowed(b, allowed_links))
             best = None
-            explaining = 0  # hypotheses that explain the data with a pushing force
+            fits = []
             for b in options:
                 trial = cands + [
                     _Candidate(joint=b, kind="free", link=self.robot.joint_first_link(b))
                 ]
                 f = self._fit(trial, rows, tau_rows, thr_rows, jac)
-                if f.over == 0 and (f.score[1] or f.score[2] <= cfg.max_pure_moment_lever):
-                    explaining += 1
+                fits.append(f)
                 if best is None or f.score < best[0].score:
                     best = (f, trial)
             if best is None or best[0].over >= fit.over:
                 break
             fit, cands = best
+            # other bodies that explain the data about as well with a pushing force
+            floor = 2.0 * fit.score[3] + 0.05 * float(np.linalg.norm(thr_rows))
+            explaining = sum(
+                1
+                for f in fits
+                if f.over == 0
+                and (f.score[1] or f.score[2] <= cfg.max_pure_moment_lever)
+                and f.score[3] <= floor
+            )
             if explaining > 1:
                 # another body explains the generalized forces as well: not unique
                 hidden.add(cands[-1].joint)

@@ -516,12 +516,13 @@ class StaticIsolator:
         """
         robot, iso = self.robot, self._analyser.iso
         links = list(links)
+        # one 6D block per contact: two contacts on one rigid body are never separable
         if self.config.method == "jt" or not robot.sensors:
-            bodies = sorted({robot.link_joint_id(x) for x in links})
+            bodies = [robot.link_joint_id(x) for x in links]
             return iso.rank_deficit(q, bodies)
-        by_segment: dict[str, set[int]] = {}
+        by_segment: dict[str, list[int]] = {}
         for x in links:
-            by_segment.setdefault(robot.link_segment[x], set()).add(robot.link_joint_id(x))
+            by_segment.setdefault(robot.link_segment[x], []).append(robot.link_joint_id(x))
         total = 0
         for seg, bodies in by_segment.items():
             if seg == "root":
