@@ -22,6 +22,25 @@ CAMERA_POSITION = (1.9, 1.2, 1.35)
 CAMERA_LOOK_AT = (0.0, 0.0, 0.8)
 
 
+def with_legend(html: str, name: str, description: str, speed: float) -> str:
+    """Add a fixed legend box to viser's standalone HTML (it does not depend on 3D labels)."""
+    esc = {ord("<"): "&lt;", ord(">"): "&gt;", ord("&"): "&amp;"}
+    box = (
+        '<div id="proprioscope-legend" style="position:fixed;top:12px;right:12px;z-index:1000;'
+        "background:rgba(255,255,255,0.92);border:1px solid #ccc;border-radius:6px;"
+        'padding:8px 10px;font:13px sans-serif;max-width:360px;color:#222">'
+        f"<b>{name.translate(esc)}</b><br>{description.translate(esc)}<br>"
+        f"<i>played at {speed:g}x real time</i><br>"
+        '<span style="color:#ff7800">&#9679;</span> true contacts (point + force)<br>'
+        '<span style="color:#146eff">&#9679;</span> estimated contacts (point + force)<br>'
+        '<span style="color:#aa32d2">&#9679;</span> external force on each F/T segment<br>'
+        "blue link: detected; yellow link: detected, not isolable<br>"
+        "arrows: 3 mm per N, capped at 0.6 m</div>"
+    )
+    i = html.rfind("</body>")
+    return html[:i] + box + html[i:] if i >= 0 else html + box
+
+
 def export_scenario(
     scene_path: str,
     out_path: str,
@@ -70,7 +89,7 @@ def export_scenario(
             state["last"] = frame
 
         run_offline(BackendConfig(scenario=str(scene_path)), total_s, fps / speed, on_frame)
-        html = state["rec"].as_html()
+        html = with_legend(state["rec"].as_html(), sc.name, sc.description, speed)
     finally:
         server.stop()
     os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)

@@ -29,6 +29,21 @@ MODES = ("standing", "floating", "fixed")
 LAYOUTS = ("none", "distal", "paper")
 PROFILES = ("step", "ramp", "half_sine")
 GUI_PERIOD_S = 0.25  # status text and plots refresh period [s]
+TRIM_PERIOD_S = 10.0  # how often freed heap memory is handed back to the OS [s]
+
+
+def _malloc_trim() -> None:
+    """Return freed heap pages to the OS (glibc only). The server allocates and frees many
+    short-lived buffers per frame (message encoding, numpy temporaries) from several threads;
+    tracemalloc shows no growth of live Python objects while the resident size creeps up."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 METHOD_NAMES = {"jt": "joint torques", "ft": "F/T"}
 
 
@@ -109,6 +124,7 @@ class App:
         self._last_gui = 0.0
         self._fall_notified = False
         self._last_scores: list = []
+        self._last_trim = time.perf_counter()
         self._lock = threading.Lock()
         self.sim.start()
         self._build_gui()
@@ -432,6 +448,9 @@ class App:
                     self._draw_times.append(time.perf_counter())
                     self._draw_cost.append(time.perf_counter() - t0)
                 self._record_history(frame)
+                if time.perf_counter() - self._last_trim > TRIM_PERIOD_S:
+                    self._last_trim = time.perf_counter()
+                    _malloc_trim()
                 if time.perf_counter() - self._last_gui > GUI_PERIOD_S:
                     self._last_gui = time.perf_counter()
                     self._update_gui(frame)

@@ -35,6 +35,7 @@ class SoakReport:
     rtf_median: float
     stream_hz_min: float
     client_scene_hz_median: float
+    rss_by_process_mb: dict = dataclasses.field(default_factory=dict)
 
     @property
     def memory_growth_pct(self) -> float:
@@ -56,7 +57,11 @@ class SoakReport:
             f"min {self.rtf_min:.2f}, median {self.rtf_median:.2f} (target >= 1)\n"
             f"stream: server draw rate min {self.stream_hz_min:.0f} Hz; client scene updates "
             f"median {self.client_scene_hz_median:.0f} Hz\n"
-            f"verdict: {verdict}"
+            "memory by process (after warm-up -> end):\n"
+            + "".join(
+                f"  {k}: {a:.0f} -> {b:.0f} MB\n" for k, (a, b) in self.rss_by_process_mb.items()
+            )
+            + f"verdict: {verdict}"
         )
 
 
@@ -100,6 +105,7 @@ def run_soak(
         sim_acc = 0.0
         last_t = sim_t0
         rss_start = None
+        per_start: dict[str, float] = {}
         peak = 0.0
         next_click = t_begin + 1.0
         next_sample = t_begin + 1.0
@@ -118,6 +124,7 @@ def run_soak(
                 peak = max(peak, rss)
                 if rss_start is None and now - t_begin >= warm:
                     rss_start = rss
+                    per_start = {"server": _rss_mb(pids[:1]), "simulation": _rss_mb(pids[1:])}
                     log(f"warm-up done: RSS {rss:.0f} MB")
             if f.fallen:
                 app.sim.submit(rq.Reset())
@@ -138,8 +145,10 @@ def run_soak(
         time.sleep(0.3)
         landed = app.sim.latest().push_count
         rss_end = _rss_mb(pids)
+        per_end = {"server": _rss_mb(pids[:1]), "simulation": _rss_mb(pids[1:])}
         if rss_start is None:
             rss_start = rss_end
+            per_start = per_end
         return SoakReport(
             minutes=wall / 60.0,
             clicks=clicks,
@@ -153,6 +162,7 @@ def run_soak(
             rtf_median=float(np.median(rtfs)) if rtfs else 0.0,
             stream_hz_min=float(np.min(streams[2:] or streams)) if streams else 0.0,
             client_scene_hz_median=float(np.median(client_hz)) if client_hz else 0.0,
+            rss_by_process_mb={k: (per_start[k], per_end[k]) for k in per_end},
         )
     finally:
         client.close()

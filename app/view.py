@@ -22,8 +22,7 @@ FT_COLOR = (170, 50, 210)  # external wrench seen by each F/T sensor
 ROBOT_COLOR_SCALE = 1.0
 DETECTED_TINT = (110, 165, 255)
 COLLISION_COLOR = (60, 200, 90)
-LEGEND_AT = (0.0, 0.75, 1.5)  # world positions of the legend and status labels [m]
-STATUS_AT = (0.0, 0.75, 1.25)
+STATUS_AT = (0.0, 0.75, 1.4)  # world position of the status label [m]
 MAX_ARROW_M = 0.6  # longest drawn force arrow [m]
 POSE_EPS = 2e-6  # pose change below which a node is not re-sent [m, rotation matrix entries]
 
@@ -325,7 +324,6 @@ class SceneView:
             # Labels (recorded into exported demos, unlike the GUI panel).
             base = frame.link_poses_world.get(next(iter(frame.link_poses_world)))
             anchor = base[:3, 3] if base is not None else np.zeros(3)
-            self._label("legend", legend_text(), LEGEND_AT)
             self._label("status", status_text(frame), STATUS_AT)
             for i, c in enumerate(contacts[:4]):
                 pose = frame.link_poses_world.get(c.link)
@@ -349,15 +347,6 @@ def segment_wrenches(est, sensor_names: list[str]) -> list[tuple[str, np.ndarray
         return [(k, np.asarray(v, float)) for k, v in w.items()]
     arr = np.asarray(w, float).reshape(-1, 6)
     return list(zip(sensor_names, arr, strict=False))
-
-
-def legend_text() -> str:
-    return (
-        "orange: true contacts (point + force; arrows capped at 0.6 m)\n"
-        "blue: estimated contacts (point + force)\n"
-        "purple: external force seen by each F/T sensor\n"
-        "blue link: detected  |  yellow link: detected, not isolable"
-    )
 
 
 def contact_label(c) -> str:

@@ -55,6 +55,7 @@ def test_an_exported_demo_plays_from_file_with_the_network_off(tmp_path):
     )
     assert os.path.getsize(path) > 100_000
     assert "robot fell: False" in summary
+    assert 'id="proprioscope-legend"' in out.read_text(encoding="utf-8")
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS))
         ctx = browser.new_context(viewport={"width": 800, "height": 600}, offline=True)
@@ -70,6 +71,8 @@ def test_an_exported_demo_plays_from_file_with_the_network_off(tmp_path):
         page.wait_for_selector("canvas", timeout=30000)
         page.wait_for_timeout(1500)
         scrub = page.locator("input").first.input_value()
+        legend = page.inner_text("#proprioscope-legend")
         browser.close()
+    assert "push_torso" in legend and "true contacts" in legend
     assert remote == []
     assert scrub != ""  # the playback bar of the recording is there
