@@ -331,8 +331,13 @@ class Isolator:
         for c in self.known:
             if self.robot.link_segment[c.link] in skip_segments:
                 continue
-            if any(j in active for j in self.subtree[c.joint]) or (
-                c.joint == root_joint and base_on
+            # an end effector is loaded when any joint of its chain (or beyond it) is active;
+            # its own last joint may well be quiet (a foot's ankle roll while standing)
+            chain = self.robot.chains[self.robot.joint_chain[c.joint]]
+            if (
+                any(j in active for j in self.subtree[c.joint])
+                or any(j in active for j in chain)
+                or (c.joint == root_joint and base_on)
             ):
                 cands.append(c)
         self._add_leaves(cands, active, allowed_links)

@@ -102,6 +102,11 @@ def run_scenario(
         settings.setdefault("known_contacts", tuple(link for link, _ in robot.end_effectors[:2]))
     cfg = EstimatorConfig(dt=sc.sim.dt, **settings)
     est = Estimator(robot, cfg)
+
+    def seg_of(link: str) -> str | None:
+        """Segment label the estimator gives contacts on ``link`` (all "root" on the jt path)."""
+        return "root" if cfg.method == "jt" else robot.link_segment.get(link)
+
     dt = sc.sim.dt
     kdt = cfg.observer_gain * dt
 
@@ -237,7 +242,7 @@ def run_scenario(
         cands = [c for c in e.contacts if np.all(np.isfinite(c.point_world))]
         pairs = []
         for name, (link, p, _) in active.items():
-            seg = robot.link_segment.get(link)
+            seg = seg_of(link)
             allowed = [
                 c
                 for c in cands
@@ -262,7 +267,7 @@ def run_scenario(
             fn = float(np.linalg.norm(f))
             ev.f_true_max = max(ev.f_true_max, fn)
             if ev.detect is None:
-                seg = robot.link_segment.get(link)
+                seg = seg_of(link)
                 if any(c.segment == seg for c in unexpected):
                     ev.detect = t_now
             mt = match.get(name)
