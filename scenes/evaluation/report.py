@@ -213,6 +213,7 @@ def build_tables(ex: dict) -> list[dict]:
                                 _pct(v["miss_rate"]),
                                 f"{v['detected_events']}/{v['n_events']}",
                                 sig(v["false_alarms_per_min"]),
+                                _pct(v["false_alarm_tick_fraction"]),
                                 sig(v["idle_s"]),
                             ]
                         )
@@ -236,10 +237,13 @@ def build_tables(ex: dict) -> list[dict]:
                         "missed ticks [%]",
                         "detected pushes",
                         "false alarms [1/min]",
+                        "alarm time while idle [%]",
                         "idle time [s]",
                     ],
                     rows,
-                    note="level 0 is the shared noise-free, exact-model baseline run",
+                    note="level 0 is the shared noise-free, exact-model baseline run; a "
+                    "permanent alarm is one episode per idle stretch, so read the false-alarm "
+                    "rate together with the alarm time",
                 )
             )
     if "adaptive" in ex:
@@ -638,12 +642,15 @@ def make_plots(doc: dict, out_dir: Path) -> dict[str, list[str]]:
             ("force_error_median", 100.0, "median force error [%]"),
             ("wrong_link_rate", 100.0, "wrong link [%]"),
             ("false_alarms_per_min", 1.0, "false alarms [1/min]"),
+            ("false_alarm_tick_fraction", 100.0, "alarm time while idle [%]"),
         )
         for group, kinds in SWEEP_GROUPS:
             kinds = [k for k in kinds if any(x.startswith(k + "/") for x in sw)]
             if not kinds:
                 continue
-            fig, axes = plt.subplots(len(kinds), 4, figsize=(16, 3.2 * len(kinds)), squeeze=False)
+            fig, axes = plt.subplots(
+                len(kinds), len(metrics), figsize=(20, 3.2 * len(kinds)), squeeze=False
+            )
             for row, kind in enumerate(kinds):
                 levels = _levels(sw, kind)
                 x = [lv for lv, _ in levels]
