@@ -257,9 +257,14 @@ def run(spec: RunSpec) -> dict:
     if spec.friction > 0:
         sim.model.dof_frictionloss[np.asarray(sim.built.dadr)] = spec.friction
         sim.reset()
+    # the jt path ignores F/T readings; it runs on the same model loaded without sensors,
+    # because with sensors its adaptive thresholds never update (the noise tracker waits for
+    # segment signals that method "jt" does not compute)
+    jt_robot = load_robot(spec.robot, sensors="none")
     est_robot = robot
     if spec.mass_error or spec.com_error:
         est_robot = perturbed_robot(robot, spec.mass_error, spec.com_error, 7_000 + spec.seed)
+        jt_robot = perturbed_robot(jt_robot, spec.mass_error, spec.com_error, 7_000 + spec.seed)
     floor_links: set[str] = set()
     if spec.mode == "standing":
         for foot in sim.sim_data.feet:
@@ -271,7 +276,8 @@ def run(spec: RunSpec) -> dict:
     estimators = []
     for _, over in spec.variants:
         cfg = EstimatorConfig(dt=spec.dt, **{**base_cfg, **over})
-        estimators.append((Estimator(est_robot, cfg), None))
+        jt = cfg.method == "jt"
+        estimators.append((Estimator(jt_robot if jt else est_robot, cfg), jt))
     bodies = [robot.link_joint_id(p.link) for p in spec.pushes]
     logs = [_VariantLog(name, spec.pushes, bodies) for name, _ in spec.variants]
     body_of = {n: robot.link_joint_id(n) for n in robot.link_names}
@@ -328,7 +334,7 @@ def run(spec: RunSpec) -> dict:
         if len(history) > 4:
             history.pop(0)
         m = noise(m_clean)
-        for (est, _), log in zip(estimators, logs, strict=True):
+        for (est, jt), log in zip(estimators, logs, strict=True):
             w0 = time.perf_counter()
             e = est.step(
                 type(m)(
@@ -336,7 +342,7 @@ def run(spec: RunSpec) -> dict:
                     q=m.q.copy(),
                     v=m.v.copy(),
                     tau=m.tau.copy(),
-                    ft=None if m.ft is None else m.ft.copy(),
+                    ft=None if m.ft is None or jt else m.ft.copy(),
                 )
             )
             log.wall += time.perf_counter() - w0
