@@ -7,10 +7,10 @@ Only the drawing thread calls `SceneView.draw`; every update of one frame is bat
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import numpy as np
-import pinocchio as pin
 import viser
 
 from app.assets import LinkMesh
@@ -41,9 +41,27 @@ class Layers:
 
 
 def wxyz_of(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix."""
-    q = pin.Quaternion(np.asarray(R, float)).coeffs()  # x y z w
-    return np.array([q[3], q[0], q[1], q[2]])
+    """Unit quaternion (w, x, y, z) of a rotation matrix (largest-component branch).
+
+    Not pinocchio's Quaternion: building one per link per frame leaked ~80 bytes per call
+    (pin 4.1.0 / eigenpy), i.e. the server's memory grew by ~0.15 MB/s while drawing.
+    """
+    m = np.asarray(R, float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    out = np.array(q)
+    return out / np.linalg.norm(out)
 
 
 def arrow_segments(points, forces, scale: float, *, head_at_point: bool) -> np.ndarray:

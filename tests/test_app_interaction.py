@@ -191,3 +191,16 @@ def test_segment_wrenches_are_paired_with_sensor_names_in_sensor_order():
     assert [n for n, _ in pairs] == ["left_foot", "right_foot"]
     np.testing.assert_array_equal(pairs[1][1], np.arange(6.0, 12.0))
     assert segment_wrenches(None, ["a"]) == []
+
+
+@pytest.mark.parametrize(
+    "rpy", [(0, 0, 0), (0.3, -0.2, 1.0), (3.1, 0.1, -2.9), (0, np.pi, 0), (1.5, 1.4, 0)]
+)
+def test_drawn_orientation_matches_the_rotation_matrix(rpy):
+    import pinocchio as pin
+    import viser.transforms as vtf
+
+    from app.view import wxyz_of
+
+    R = pin.rpy.rpyToMatrix(*rpy)
+    np.testing.assert_allclose(vtf.SO3(wxyz_of(R)).as_matrix(), R, atol=1e-12)
