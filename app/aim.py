@@ -7,11 +7,23 @@ import trimesh
 
 from app.picking import pick
 
+_MESH_CACHE: dict[tuple, dict[str, trimesh.Trimesh]] = {}
+
 
 def _meshes(robot_info) -> dict[str, trimesh.Trimesh]:
-    return {
-        k: trimesh.Trimesh(v, f, process=False) for k, (v, f) in robot_info.collision_meshes.items()
-    }
+    """trimesh objects of a robot's collision meshes, built once per robot (building them per
+    call made a long soak run grow by ~0.2 MB per click)."""
+    key = (robot_info.name, robot_info.urdf_path, tuple(sorted(robot_info.collision_meshes)))
+    meshes = _MESH_CACHE.get(key)
+    if meshes is None:
+        if len(_MESH_CACHE) > 4:
+            _MESH_CACHE.clear()
+        meshes = {
+            k: trimesh.Trimesh(v, f, process=False)
+            for k, (v, f) in robot_info.collision_meshes.items()
+        }
+        _MESH_CACHE[key] = meshes
+    return meshes
 
 
 def link_center_world(robot_info, frame, link: str) -> np.ndarray:
