@@ -182,6 +182,16 @@ class _Analyser:
                 )
                 if len(found) <= 1 and not amb_s:
                     found = [single]
+                elif single.isolated and (amb_s or not all(c.isolated for c in found)):
+                    # the joint torques hint at several contacts but cannot separate them
+                    # (or lag behind a fast transient): keep the instantaneous F/T contact and
+                    # say that it may not be alone
+                    found, rd_s = [single], 0
+                    amb_s = True
+                    msg_s = (
+                        f"segment {s.name}: joint torques disagree with one contact but do not "
+                        "separate several; the F/T contact is shown"
+                    )
                 contacts.extend(found)
                 seg_rd += rd_s
                 seg_amb = seg_amb or amb_s
@@ -319,12 +329,13 @@ class NoiseTracker:
         """Learn from one estimate's signals; then set the thresholds for the next sample."""
         if not est.valid or est.tau_residual is None:
             return
-        parts = [est.tau_residual]
-        if self._ns:
-            if est.segment_force_norm is None:
-                return
-            parts += [est.segment_force_norm, est.segment_moment_norm]
-        x = np.abs(np.concatenate(parts))
+        nr, ns = len(self.rows_nominal), self._ns
+        if ns and est.segment_force_norm is not None:
+            x = np.abs(
+                np.concatenate([est.tau_residual, est.segment_force_norm, est.segment_moment_norm])
+            )
+        else:  # no segment signals this sample (method "jt"): learn the rows only
+            x = np.concatenate([np.abs(est.tau_residual), self.f_nominal * 0, self.m_nominal * 0])
         if self.mean is None:
             self.mean = x.copy()
         dev = x - self.mean
@@ -339,7 +350,6 @@ class NoiseTracker:
             self.var += np.where(learn, self.alpha_var * (dev * dev - self.var), 0.0)
         self.samples += 1
         thr = self.thresholds()
-        nr, ns = len(self.rows_nominal), self._ns
         self.a.iso.row_threshold[:] = thr[:nr]
         if ns:
             self.a.seg_force_threshold[:] = thr[nr : nr + ns]
