@@ -101,6 +101,20 @@ class EstimatorConfig:
     threshold_warmup: float = 0.3
     rank_tolerance: float = 1e-3
     wrench_filter_time: float = 0.0
+
+    @classmethod
+    def noisy_sensors(cls, **overrides) -> EstimatorConfig:
+        """Settings for real, noisy sensors (measured in docs/evaluation, section 6).
+
+        Adaptive thresholds (8 sigma of each signal's learned noise) and a 5 ms low-pass on the
+        compensated F/T wrenches: with joint torque noise 0.5 N m, F/T 1 N / 0.05 N m and joint
+        velocity 1e-3 rad/s this keeps TALOS standing free of false alarms and single pushes
+        within millimetres and about 2 % of force, for about 5 ms of extra lag on the F/T path.
+        """
+        base = dict(adaptive_thresholds=True, threshold_sigma=8.0, wrench_filter_time=0.005)
+        base.update(overrides)
+        return cls(**base)
+
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
 
 

@@ -42,9 +42,7 @@ def _run(robot, cfg, seed=0):
 
 def test_adaptive_thresholds_silence_noise_and_still_see_a_push(talos_paper):
     feet = ("left_sole_link", "right_sole_link")
-    adaptive = EstimatorConfig(
-        known_contacts=feet, adaptive_thresholds=True, wrench_filter_time=0.005
-    )
+    adaptive = EstimatorConfig.noisy_sensors(known_contacts=feet)
     false_alarms, hit_rate = _run(talos_paper, adaptive)
     assert false_alarms == 0
     assert hit_rate >= 0.9
