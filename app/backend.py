@@ -243,10 +243,13 @@ def _scenes_api():
 
 
 def estimator_config(config: BackendConfig):
-    """EstimatorConfig for the backend config: defaults with thresholds scaled."""
+    """EstimatorConfig for the backend config: defaults with thresholds scaled; with sensor
+    noise on, the estimator's own preset for noisy sensors (when it has one)."""
     import estimator
 
-    base = estimator.EstimatorConfig()
+    cls = estimator.EstimatorConfig
+    noisy = config.noise_scale > 0.0 and hasattr(cls, "noisy_sensors")
+    base = cls.noisy_sensors() if noisy else cls()
     k = config.threshold_scale
     thr = base.joint_threshold
     return dataclasses.replace(

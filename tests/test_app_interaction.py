@@ -204,3 +204,15 @@ def test_drawn_orientation_matches_the_rotation_matrix(rpy):
 
     R = pin.rpy.rpyToMatrix(*rpy)
     np.testing.assert_allclose(vtf.SO3(wxyz_of(R)).as_matrix(), R, atol=1e-12)
+
+
+def test_estimator_settings_follow_the_panel_gain_thresholds_and_noise():
+    from app.backend import BackendConfig, estimator_config
+
+    clean = estimator_config(BackendConfig(observer_gain=300.0, threshold_scale=2.0))
+    assert clean.observer_gain == 300.0 and not clean.adaptive_thresholds
+    assert clean.base_force_threshold == pytest.approx(
+        2.0 * estimator_config(BackendConfig()).base_force_threshold
+    )
+    noisy = estimator_config(BackendConfig(noise_scale=1.0))
+    assert noisy.adaptive_thresholds and noisy.wrench_filter_time > 0.0
