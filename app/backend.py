@@ -351,6 +351,10 @@ class SimBackend:
             import estimator
 
             cfg = estimator_config(self.config)
+            if self.config.mode == "standing" and not cfg.known_contacts:
+                # the soles stand on the floor: end-effector wrenches, not collisions
+                feet = tuple(link for link, _ in self.robot.end_effectors[:2])
+                cfg = dataclasses.replace(cfg, known_contacts=feet)
             if self._est_overrides:
                 cfg = dataclasses.replace(cfg, **self._est_overrides)
             self.estimator = estimator.Estimator(self.robot, cfg)
