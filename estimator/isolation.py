@@ -215,28 +215,10 @@ class Isolator:
 
         ``accept(body_joint)`` may veto a body: then the next entry along the line is taken.
         """
-        if accept is not None:
-            hits = self.intersect_all(x0, d, piece_ids)
-            for lam, i in hits:
-                if accept(self.pieces[i].joint_id):
-                    return lam, i
-            return _NO_HIT
-        best = _NO_HIT
-        oMi = self.data.oMi
-        for i in piece_ids:
-            p = self.pieces[i]
-            mj = oMi[p.joint_id]
-            rot = mj.rotation @ self.piece_rot[i]
-            pos = mj.rotation @ self.piece_pos[i] + mj.translation
-            rel = x0 - pos
-            # bounding sphere rejection
-            along = rel @ d
-            if rel @ rel - along * along > self.piece_radius[i] ** 2:
-                continue
-            hit = line_piece_interval(p, rot.T @ rel, rot.T @ d)
-            if hit is not None and hit[0] < best[0]:
-                best = (hit[0], i)
-        return best
+        for lam, i in self.intersect_all(x0, d, piece_ids):
+            if accept is None or accept(self.pieces[i].joint_id):
+                return lam, i
+        return _NO_HIT
 
     def intersect_all(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple[float, int]]:
         """Every (entry lambda, piece) of the line over the given pieces, nearest first."""
