@@ -545,8 +545,11 @@ def estimates_markdown(est) -> str:
         return "no collision detected"
     contacts = list(getattr(est, "contacts", []) or [])
     methods = sorted({METHOD_NAMES.get(c.method, c.method) for c in contacts})
+    hits = [c.link for c in contacts if getattr(c, "kind", "") != "end_effector"]
+    ground = [c.link for c in contacts if getattr(c, "kind", "") == "end_effector"]
     lines = [
-        f"collision detected on: {', '.join(getattr(est, 'detected_links', []) or []) or '?'}",
+        f"collision detected on: {', '.join(hits)}" if hits else "no collision detected",
+        f"end-effector contacts (feet, hands): {', '.join(ground) or '-'}",
         f"method: {', '.join(methods) or '-'} | rank deficit: {getattr(est, 'rank_deficit', 0)}"
         + (" | ambiguous" if getattr(est, "ambiguous", False) else ""),
     ]

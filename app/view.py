@@ -372,6 +372,8 @@ def contact_label(c) -> str:
     f = float(np.linalg.norm(np.asarray(c.wrench_world)[:3]))
     if not getattr(c, "isolated", True):
         return f"{c.link}: detected, not isolable ({method})"
+    if getattr(c, "kind", "") == "end_effector":
+        return f"contact {c.link}: {f:.0f} N ({method}, end effector)"
     return f"est. {c.link}: {f:.0f} N ({method})"
 
 
