@@ -185,18 +185,3 @@ class LoadCompensator:
         dyn = self.subtree_dynamics_joint(q, v, a)
         x_inv = np.linalg.inv(self.x_sensor_to_joint)
         return np.einsum("sij,sj->si", x_inv, dyn - f_ext_joint)
-
-
-def joint_to_world(placements_world: list[pin.SE3], wrenches_joint: np.ndarray) -> np.ndarray:
-    """(S, 6) wrenches in joint frames -> world axes, moment about the world origin."""
-    out = np.empty_like(wrenches_joint)
-    for i, m in enumerate(placements_world):
-        out[i] = m.act(pin.Force(wrenches_joint[i])).vector
-    return out
-
-
-def moment_about(wrench_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """Shift a world wrench (force, moment about origin) to be about ``point``."""
-    f = wrench_origin[..., :3]
-    m = wrench_origin[..., 3:] - np.cross(point, f)
-    return np.concatenate([f, m], axis=-1)

@@ -65,9 +65,6 @@ class _Analyser:
         self._stack[:, 2] = np.array(
             [s.placement_joint.translation for s in robot.sensors]
         ).reshape(-1, 3)
-        self.sensor_offsets = np.array(
-            [s.placement_joint.translation for s in robot.sensors]
-        ).reshape(-1, 3)
         self.sensed_segments = frozenset(s.name for s in robot.sensors)
         n_s = len(robot.sensors)
         self.seg_force_threshold = np.full(n_s, config.sensor_force_threshold)
@@ -248,15 +245,6 @@ class _Analyser:
 _EPS = np.zeros((3, 3, 3))
 _EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
 _EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
-
-
-def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (n, 3) arrays (faster than np.cross for small n)."""
-    out = np.empty_like(b)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
 
 
 def _root_candidate(robot):
