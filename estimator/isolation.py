@@ -377,6 +377,12 @@ class Isolator:
         contacts: list[ContactEstimate] = []
         ambiguous = rank_deficit > 0
         messages = []
+        if fit.over > 0:
+            ambiguous = True
+            messages.append(
+                f"{fit.over} generalized-force rows stay over threshold after "
+                f"{nc} contacts (another contact, or a model error)"
+            )
         for k, c in enumerate(cands):
             wk = w[6 * k : 6 * k + 6]
             if c.kind == "end_effector":
