@@ -370,6 +370,8 @@ class Isolator:
             if explaining > 1:
                 # another body explains the generalized forces as well: not unique
                 hidden.add(cands[-1].joint)
+        if 6 * len(cands) - fit.rank > 0:
+            fit, cands = self._deepen(cands, fit, active, rows, tau_rows, thr_rows, jac)
         w, rank, vt, s = fit.w, fit.rank, fit.vt, fit.s
         nc = len(cands)
         rank_deficit = 6 * nc - rank
@@ -494,6 +496,48 @@ class Isolator:
         a = np.vstack([self.jacobian_world(j)[:, rows] for j in joints]).T
         _, rank, _, _ = _lstsq_rank(a, np.zeros(a.shape[0]), self.config.rank_tolerance)
         return 6 * len(joints) - rank
+
+    def _deepen(self, cands, fit, active, rows, tau_rows, thr_rows, jac):
+        """Move free candidates into quiet child bodies while that lowers the rank deficit.
+
+        A contact beyond a joint whose torque happened to stay below threshold is first
+        hypothesised on the parent body; there the stacked Jacobian can be rank deficient
+        although the true contact set is not. The child body explains the same data (its quiet
+        joint row then takes part in the fit) and may remove the deficit.
+        """
+        taken = {c.joint for c in cands}
+        improved = True
+        while improved:
+            improved = False
+            deficit = 6 * len(cands) - fit.rank
+            if deficit == 0:
+                break
+            best = None
+            for k, c in enumerate(cands):
+                if c.kind != "free":
+                    continue
+                children = [
+                    j
+                    for j in self.subtree[c.joint][1:]
+                    if self.parents[j] == c.joint and j not in active and j not in taken
+                ]
+                for child in children:
+                    trial = list(cands)
+                    trial[k] = _Candidate(
+                        joint=child, kind="free", link=self.robot.joint_first_link(child)
+                    )
+                    f = self._fit(trial, rows, tau_rows, thr_rows, jac)
+                    d = 6 * len(trial) - f.rank
+                    if f.over == 0 and d < deficit:
+                        key = (d, f.score[2], f.score[3])
+                        if best is None or key < best[0]:
+                            best = (key, f, trial, c.joint, child)
+            if best is not None:
+                _, fit, cands, old, new = best
+                taken.discard(old)
+                taken.add(new)
+                improved = True
+        return fit, cands
 
     def _ancestors(self, joint: int) -> list[int]:
         out = []
