@@ -168,7 +168,30 @@ class Frame:
     push_count: int = 0
 
 
-class SimLoop:
+class _FrameSource:
+    """Request queue and latest-frame access shared by SimLoop and SimProcess.
+
+    Subclasses own ``requests`` (a queue), ``_frame`` and ``_cond`` (a Condition notified when a
+    new frame is published).
+    """
+
+    def submit(self, request: rq.Request) -> None:
+        """Queue a request for the simulation (safe from any thread)."""
+        self.requests.put(request)
+
+    def latest(self) -> Frame | None:
+        return self._frame
+
+    def wait_frame(self, after_seq: int, timeout: float = 1.0) -> Frame | None:
+        """Block until a frame newer than after_seq is published (or timeout)."""
+        with self._cond:
+            self._cond.wait_for(
+                lambda: self._frame is not None and self._frame.seq > after_seq, timeout
+            )
+            return self._frame
+
+
+class SimLoop(_FrameSource):
     """Owns the backend; steps it in real time in its own thread."""
 
     def __init__(
@@ -226,21 +249,6 @@ class SimLoop:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
-
-    def submit(self, request: rq.Request) -> None:
-        """Queue a request for the simulation thread (safe from any thread)."""
-        self.requests.put(request)
-
-    def latest(self) -> Frame | None:
-        return self._frame
-
-    def wait_frame(self, after_seq: int, timeout: float = 1.0) -> Frame | None:
-        """Block until a frame newer than after_seq is published (or timeout)."""
-        with self._cond:
-            self._cond.wait_for(
-                lambda: self._frame is not None and self._frame.seq > after_seq, timeout
-            )
-            return self._frame
 
     def add_listener(self, fn: Callable[[str, Any], None]) -> None:
         """fn(kind, payload) is called from the sim thread, e.g. ("rebuilt", robot)."""
@@ -668,7 +676,7 @@ def _child_main(config, publish_hz, req_q, conn) -> None:
         pass
 
 
-class SimProcess:
+class SimProcess(_FrameSource):
     """Same interface as SimLoop, but the simulation runs in its own process (own core, own GIL).
 
     On a 2-core machine this keeps the 1 kHz simulation + estimator loop from competing with the
@@ -735,19 +743,6 @@ class SimProcess:
                 self._frame = obj
                 self.stats["frames"] += 1
                 self._cond.notify_all()
-
-    def submit(self, request: rq.Request) -> None:
-        self.requests.put(request)
-
-    def latest(self) -> Frame | None:
-        return self._frame
-
-    def wait_frame(self, after_seq: int, timeout: float = 1.0) -> Frame | None:
-        with self._cond:
-            self._cond.wait_for(
-                lambda: self._frame is not None and self._frame.seq > after_seq, timeout
-            )
-            return self._frame
 
     @property
     def robot(self) -> RobotInfo | None:

@@ -75,32 +75,26 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
     ]
     results: dict = {"robot": robot_name, "samples": samples}
 
-    cfg = EstimatorConfig(known_contacts=feet)
+    situations = [
+        ("tick_no_contact", feet, [], lambda e: [c.kind for c in e.contacts]),
+        ("tick_one_contact", feet, [push], lambda e: [c.link for c in e.contacts]),
+        (
+            "tick_manip",
+            feet + hands,
+            [*hand_contacts, push],
+            lambda e: [c.link for c in e.contacts],
+        ),
+    ]
+    for key, known, contacts, describe in situations:
+        q_s, tau_s, _, ft_s = static_standing(robot, q0, contacts=contacts)
+        tick = _stream(Estimator(robot, EstimatorConfig(known_contacts=known)), q_s, tau_s, ft_s)
+        for _ in range(100):
+            e = tick()
+        results[key] = _time(tick, samples)
+        results[key]["contacts"] = describe(e)
+
     q, tau, _, ft = static_standing(robot, q0)
-    est = Estimator(robot, cfg)
-    tick = _stream(est, q, tau, ft)
-    for _ in range(100):
-        e = tick()
-    results["tick_no_contact"] = _time(tick, samples)
-    results["tick_no_contact"]["contacts"] = [c.kind for c in e.contacts]
-
-    q1, tau1, _, ft1 = static_standing(robot, q0, contacts=[push])
-    est1 = Estimator(robot, cfg)
-    tick1 = _stream(est1, q1, tau1, ft1)
-    for _ in range(100):
-        e1 = tick1()
-    results["tick_one_contact"] = _time(tick1, samples)
-    results["tick_one_contact"]["contacts"] = [c.link for c in e1.contacts]
-
-    cfg_m = EstimatorConfig(known_contacts=feet + hands)
-    q2, tau2, _, ft2 = static_standing(robot, q0, contacts=[*hand_contacts, push])
-    est2 = Estimator(robot, cfg_m)
-    tick2 = _stream(est2, q2, tau2, ft2)
-    for _ in range(100):
-        e2 = tick2()
-    results["tick_manip"] = _time(tick2, samples)
-    results["tick_manip"]["contacts"] = [c.link for c in e2.contacts]
-
+    est = Estimator(robot, EstimatorConfig(known_contacts=feet))
     obs = MomentumObserver(robot, 500.0, 1e-3)
     tau_full = np.concatenate((np.zeros(6), tau))
     v0 = np.zeros(robot.nv)
@@ -116,7 +110,7 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
     iso = est._analyser.iso
     seg = np.zeros((len(robot.sensors), 6))
     joints = list(range(2, robot.model.njoints))
-    fthr, mthr = cfg.sensor_force_threshold, cfg.sensor_moment_threshold
+    fthr, mthr = est.config.sensor_force_threshold, est.config.sensor_moment_threshold
 
     def detect():
         iso.active_joints(tau_full, joints)

@@ -405,22 +405,22 @@ class Isolator:
             if not determined[k]:
                 contacts.append(self._unisolated(c, wk, method, segment_of))
                 continue
+            fk, mk = wk[:3], wk[3:]
+            fn2 = float(fk @ fk)
+            reason = ""
             if c.joint in hidden:
-                ambiguous = True
-                messages.append(
+                reason = (
                     f"contact near body {c.link} is hidden behind other contacts: several "
                     "bodies explain the joint torques equally well"
                 )
-                contacts.append(self._unisolated(c, wk, method, segment_of))
-                continue
-            fk, mk = wk[:3], wk[3:]
-            fn2 = float(fk @ fk)
-            if fn2 <= 1e-18 or abs(float(fk @ mk)) / fn2 > cfg.max_pure_moment_lever:
-                ambiguous = True
-                messages.append(
+            elif fn2 <= 1e-18 or abs(float(fk @ mk)) / fn2 > cfg.max_pure_moment_lever:
+                reason = (
                     f"wrench on body {self.robot.joint_first_link(c.joint)} is not a single "
                     "pushing force (moment along its line of action)"
                 )
+            if reason:
+                ambiguous = True
+                messages.append(reason)
                 contacts.append(self._unisolated(c, wk, method, segment_of))
                 continue
             following = self.pieces_following(
