@@ -35,15 +35,8 @@ from .model import RobotModel
 
 
 def _quat_xyzw_to_matrix(quat: np.ndarray) -> np.ndarray:
-    x, y, z, w = quat.tolist()
-    n = 1.0 / (x * x + y * y + z * z + w * w)
-    return np.array(
-        (
-            (1 - 2 * n * (y * y + z * z), 2 * n * (x * y - z * w), 2 * n * (x * z + y * w)),
-            (2 * n * (x * y + z * w), 1 - 2 * n * (x * x + z * z), 2 * n * (y * z - x * w)),
-            (2 * n * (x * z - y * w), 2 * n * (y * z + x * w), 1 - 2 * n * (x * x + y * y)),
-        )
-    )
+    """Rotation matrix of a quaternion given as (x, y, z, w); normalised first."""
+    return pin.Quaternion(quat).normalized().toRotationMatrix()
 
 
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -69,9 +62,14 @@ def velocity_change(
     a = (v - v_prev) / dt
     r_prev = _quat_xyzw_to_matrix(q_prev[3:7]) if rot_prev is None else rot_prev
     r_now = _quat_xyzw_to_matrix(q[3:7]) if rot_now is None else rot_now
-    vw_prev = r_prev @ v_prev[:3]
-    vw_now = r_now @ v[:3]
-    a[:3] = r_prev.T @ (vw_now - vw_prev) / dt - _cross3(v_prev[3:6], v_prev[:3])
+    # R_prev^T (R_now v_now - R_prev v_prev) = (R_prev^T R_now) v_now - v_prev
+    l0, l1, l2 = ((r_prev.T @ r_now) @ v[:3]).tolist()
+    x, y, z, wx, wy, wz = v_prev[:6].tolist()
+    a[:3] = (
+        (l0 - x) / dt - (wy * z - wz * y),
+        (l1 - y) / dt - (wz * x - wx * z),
+        (l2 - z) / dt - (wx * y - wy * x),
+    )
     return a
 
 
@@ -102,11 +100,20 @@ class MomentumObserver:
         self._t = None
         self.samples = 0
 
-    def update(self, t: float, q: np.ndarray, v: np.ndarray, tau_full: np.ndarray) -> np.ndarray:
-        """Feed sample k (q_k, v_k and the torque applied from k on); returns r_k."""
+    def update(
+        self, t: float, q: np.ndarray, v: np.ndarray, tau_full: np.ndarray, owned: bool = False
+    ) -> np.ndarray:
+        """Feed sample k (q_k, v_k and the torque applied from k on); returns r_k.
+
+        Args:
+            owned: the caller hands over q, v and tau_full and will not change them until the
+                next call (they are kept without copying).
+        """
         rot = _quat_xyzw_to_matrix(q[3:7])
+        if not owned:
+            q, v, tau_full = q.copy(), v.copy(), tau_full.copy()
         if self._q is None:
-            self._q, self._v, self._tau, self._t = q.copy(), v.copy(), tau_full.copy(), t
+            self._q, self._v, self._tau, self._t = q, v, tau_full, t
             self._rot = rot
             self.samples = 1
             return self.r
@@ -116,11 +123,10 @@ class MomentumObserver:
         a = velocity_change(self._q, self._v, q, v, dt, self._rot, rot)
         self._rot = rot
         ma_plus_n = pin.rnea(self.model, self.data, self._q, self._v, a)
-        tau_ext_raw = ma_plus_n - self._tau
-        k_dt = min(self.gain * dt, 1.0)
-        self.r = self.r + k_dt * (tau_ext_raw - self.r)
+        r = self.r
+        self.r = r + min(self.gain * dt, 1.0) * (ma_plus_n - self._tau - r)
         self.last_acceleration = a
-        self._q, self._v, self._tau, self._t = q.copy(), v.copy(), tau_full.copy(), t
+        self._q, self._v, self._tau, self._t = q, v, tau_full, t
         self.samples += 1
         return self.r
 
@@ -139,12 +145,24 @@ class LoadCompensator:
         self.x_sensor_to_joint = np.array(
             [s.placement_joint.toActionMatrixInverse().T for s in sensors]
         ).reshape(self.n, 6, 6)
-        self.partial = [
-            (i, s.joint_id, s.partial_inertia_joint.matrix(), s.child_joints)
-            for i, s in enumerate(sensors)
-            if not s.at_joint
-        ]
-        self.at_joint = [(i, s.joint_id) for i, s in enumerate(sensors) if s.at_joint]
+        # sensors inside a body: the part of the body before the sensor (body inertia minus
+        # the carried part, exact because inertia is linear in its dynamic parameters) and the
+        # subtrees hanging off that part, both removed from the joint's RNEA wrench
+        self._proximal = []
+        for i, s in enumerate(sensors):
+            if s.at_joint:
+                continue
+            body = self.model.inertias[s.joint_id]
+            params = body.toDynamicParameters() - s.partial_inertia_joint.toDynamicParameters()
+            massless = params[0] <= 1e-9 * max(body.mass, 1e-9)
+            prox = pin.Inertia.Zero() if massless else pin.Inertia.FromDynamicParameters(params)
+            others = [
+                c
+                for c in range(self.model.njoints)
+                if self.model.parents[c] == s.joint_id and c not in s.child_joints
+            ]
+            self._proximal.append((i, s.joint_id, prox, others))
+        self._joint_list = [s.joint_id for s in sensors]
         # segment = subtree minus children subtrees
         self.segment_matrix = np.eye(self.n)
         index = {s.name: i for i, s in enumerate(sensors)}
@@ -156,6 +174,10 @@ class LoadCompensator:
     def subtree_dynamics_joint(self, q, v, a, data=None) -> np.ndarray:
         """(S, 6) wrench needed to move each sensor's subtree, in its joint frame [N, N m].
 
+        A sensor at its joint carries the joint's whole subtree: RNEA's internal wrench. A
+        sensor inside a body carries that wrench minus the motion wrench of the body's part
+        before the sensor (and of the subtrees hanging off that part).
+
         Args:
             data: a Pinocchio Data on which RNEA(q, v, a) without external forces and with this
                 compensator's gravity has just run (reused instead of running it again).
@@ -163,22 +185,23 @@ class LoadCompensator:
         if data is None:
             data = self.data
             pin.rnea(self.model, data, q, v, a)
-        out = np.empty((self.n, 6))
-        for i, j in self.at_joint:
-            out[i] = data.f[j].vector
-        for i, j, inertia, children in self.partial:
+        f = data.f.tolist()
+        if not self._proximal:
+            return np.array([f[j].vector for j in self._joint_list])
+        forces = [f[j] for j in self._joint_list]
+        for i, j, inertia, others in self._proximal:
             vj = data.v[j]
-            f = pin.Force(inertia @ data.a_gf[j].vector)
-            f += vj.cross(pin.Force(inertia @ vj.vector))
-            for c in children:
-                f += data.liMi[c].act(data.f[c])
-            out[i] = f.vector
+            w = forces[i] - inertia * data.a_gf[j] - inertia.vxiv(vj)
+            for c in others:
+                w -= data.liMi[c].act(f[c])
+            forces[i] = w
+        out = np.array([w.vector for w in forces])
         return out
 
     def external_subtree_joint(self, q, v, a, ft: np.ndarray, data=None) -> np.ndarray:
         """(S, 6) external wrench on each sensor's subtree, joint frame [N, N m]."""
         dyn = self.subtree_dynamics_joint(q, v, a, data)
-        return dyn - np.einsum("sij,sj->si", self.x_sensor_to_joint, ft)
+        return dyn - (self.x_sensor_to_joint @ ft[..., None])[..., 0]
 
     def readings_from_external(self, q, v, a, f_ext_joint: np.ndarray) -> np.ndarray:
         """Inverse map: the (S, 6) readings that a given external subtree wrench would produce."""

@@ -669,13 +669,13 @@ class Isolator:
     def ft_segment_contact(
         self,
         sensor_name: str,
-        wrench_sensor_world: np.ndarray,
-        sensor_origin: np.ndarray,
+        wrench_origin: np.ndarray,
         body_hint: int | None = None,
         active: set[int] = frozenset(),
         internal_tau: np.ndarray | None = None,
     ) -> ContactEstimate:
-        """Contact of one sensor segment from its external wrench (moment about the sensor).
+        """Contact of one sensor segment from its external wrench (f, moment about the world
+        origin; world axes).
 
         With ``body_hint`` (the body of the last joint over threshold inside the segment) the
         line of action is intersected with that body and the bodies following it whose joints
@@ -688,13 +688,10 @@ class Isolator:
             # a known end effector: the wrench about its contact point, no isolation needed
             jid, point_joint = self.known_points[known.link]
             p = self.data.oMi[jid].act(point_joint)
-            f = wrench_sensor_world[:3]
-            w_p = wrench_sensor_world.copy()
-            w_p[3:] += _cross3(sensor_origin - p, f)
             return ContactEstimate(
                 link=known.link,
                 point_world=p,
-                wrench_world=w_p,
+                wrench_world=_about(wrench_origin, p),
                 method="ft",
                 kind="end_effector",
                 isolated=True,
@@ -702,8 +699,7 @@ class Isolator:
                 body_joint=known.joint,
             )
         sensor = self.robot.sensor(sensor_name)
-        w0 = wrench_sensor_world.copy()
-        w0[3:] += _cross3(sensor_origin, wrench_sensor_world[:3])
+        w0 = wrench_origin
         allowed = self.segment_links[sensor_name]
         point = None
         if body_hint is not None:
@@ -749,8 +745,11 @@ class Isolator:
 
 def _about(w_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
     """World wrench (f, m about origin) -> (f, m about point)."""
-    f = w_origin[:3]
-    return np.concatenate((f, w_origin[3:] - _cross3(point, f)))
+    fx, fy, fz, mx, my, mz = w_origin.tolist()
+    px, py, pz = point.tolist()
+    return np.array(
+        (fx, fy, fz, mx - (py * fz - pz * fy), my - (pz * fx - px * fz), mz - (px * fy - py * fx))
+    )
 
 
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

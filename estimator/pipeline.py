@@ -58,13 +58,13 @@ class _Analyser:
         self.comp = LoadCompensator(robot, gravity=config.gravity) if robot.sensors else None
         self.use_ft = config.method in ("ft", "auto") and bool(robot.sensors)
         self.sensor_joints = [s.joint_id for s in robot.sensors]
-        self.top = [s.index for s in robot.top_sensors]
+        self.top = np.array([s.index for s in robot.top_sensors], dtype=int)
         self.root_links = {link for link, seg in robot.link_segment.items() if seg == "root"}
         self.nj = robot.nj
-        self._stack = np.zeros((len(robot.sensors), 3, 3))
-        self._stack[:, 2] = np.array(
-            [s.placement_joint.translation for s in robot.sensors]
-        ).reshape(-1, 3)
+        # sensor origins in their joint frames, homogeneous (S, 4, 1)
+        self._offsets_h = np.ones((len(robot.sensors), 4, 1))
+        for s in robot.sensors:
+            self._offsets_h[s.index, :3, 0] = s.placement_joint.translation
         self.sensed_segments = frozenset(s.name for s in robot.sensors)
         n_s = len(robot.sensors)
         self.seg_force_threshold = np.full(n_s, config.sensor_force_threshold)
@@ -75,6 +75,9 @@ class _Analyser:
             self.chain_index[j] = self.chain_names.index(name)
         index = {s.name: s.index for s in robot.sensors}
         self.children = [[index[c] for c in s.children] for s in robot.sensors]
+        self.n_sensors = len(robot.sensors)
+        self._norm_starts = np.array([0, 3])
+        self.row_chain = self.chain_index[self.iso.row_joint]
         self.top_masks = np.array(
             [self.iso.support_mask(self.sensor_joints[i]) for i in self.top], dtype=float
         ).T.reshape(robot.nv, -1)
@@ -90,11 +93,11 @@ class _Analyser:
         """
         robot, cfg, iso = self.robot, self.config, self.iso
         iso.update_kinematics(q)
-        est = Estimate(t=t, tau_ext=tau_ext, qdd_hat=qdd)
         contacts = []
         tau_res = tau_ext
         sensed: set[str] = set()
         seg_rd, seg_amb, seg_msgs = 0, False, []
+        seg_local = norms = on_all = None
         use_ft = self.use_ft and (ft is not None or cfg.method == "ft")
         if use_ft:
             if ft is None:
@@ -103,47 +106,40 @@ class _Analyser:
                     f"{[s.name for s in robot.sensors]}"
                 )
             f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft, rnea_data)
-            rot, pos = iso.joint_poses(self.sensor_joints)
-            stack = self._stack
-            stack[:, :2] = f_d_joint.reshape(-1, 2, 3)
-            turned = np.einsum("sij,skj->ski", rot, stack)  # force, moment, offset in world axes
-            f_w = turned[:, 0]
-            origins = pos + turned[:, 2]
-            w_d = np.concatenate(
-                [f_w, turned[:, 1] + np.einsum("ijk,sj,sk->si", _EPS, pos, f_w)], 1
-            )
+            oMi = iso.data.oMi.tolist()
+            h = np.array([oMi[j].homogeneous for j in self.sensor_joints])
+            n_s = self.n_sensors
+            # force and moment about the joint origin, turned into world axes
+            w_d = (f_d_joint.reshape(n_s, 2, 3) @ h[:, :3, :3].transpose(0, 2, 1)).reshape(n_s, 6)
+            w_d[:, 3:] += _cross_rows(h[:, :3, 3], w_d[:, :3])  # moment about the world origin
+            origins = (h @ self._offsets_h)[:, :3, 0]  # sensor origins, world [m]
             # the observer-matched copy must not carry the extra smoothing lag
             w_d_lag = w_d if lag is None else lag(w_d)
             if smooth is not None:
                 w_d = smooth(w_d)
-            w_seg = self.comp.segment_matrix @ w_d
-            w_seg_lag = self.comp.segment_matrix @ w_d_lag
-            jt_all = iso.data.J.T  # (nv, 6) per column block: world Jacobian columns
-            tau_res = tau_ext - ((jt_all @ w_d_lag[self.top].T) * self.top_masks).sum(axis=1)
-            f_seg = w_seg[:, :3]
-            m_seg = w_seg[:, 3:] - np.einsum("ijk,sj,sk->si", _EPS, origins, f_seg)
-            seg_local = np.concatenate([f_seg, m_seg], axis=1)
-            est.segment_wrench_world = seg_local
-            norms = np.sqrt(
-                np.einsum("sij,sij->si", seg_local.reshape(-1, 2, 3), seg_local.reshape(-1, 2, 3))
+            seg_matrix = self.comp.segment_matrix
+            w_seg = seg_matrix @ w_d  # world origin
+            w_seg_lag = seg_matrix @ w_d_lag
+            tau_res = tau_ext - ((iso.data.J.T @ w_d_lag.take(self.top, 0).T) * self.top_masks).sum(
+                1
             )
-            est.segment_force_norm = norms[:, 0]
-            est.segment_moment_norm = norms[:, 1]
+            seg_local = w_seg.copy()
+            seg_local[:, 3:] -= _cross_rows(origins, w_seg[:, :3])  # moment about the sensor
+            norms = np.sqrt(np.add.reduceat(seg_local * seg_local, self._norm_starts, axis=1))
             on_all = (norms[:, 0] > self.seg_force_threshold) | (
                 norms[:, 1] > self.seg_moment_threshold
             )
-            est.segment_active = on_all
-            for i in np.flatnonzero(on_all):
+            for i in on_all.nonzero()[0].tolist():
                 s = robot.sensors[i]
                 sensed.add(s.name)
                 if s.name in iso.known_segments:
-                    contacts.append(iso.ft_segment_contact(s.name, seg_local[i], origins[i]))
+                    contacts.append(iso.ft_segment_contact(s.name, w_seg[i]))
                     continue
                 children = [(robot.sensors[c].joint_id, w_d_lag[c]) for c in self.children[i]]
                 if cfg.method == "ft":
                     # the paper's F/T path: one contact per segment; the joint torques inside
                     # the segment only check that assumption
-                    single = iso.ft_segment_contact(s.name, seg_local[i], origins[i])
+                    single = iso.ft_segment_contact(s.name, w_seg[i])
                     if single.isolated and not iso.segment_consistent(
                         s.name, single.body_joint, w_seg_lag[i], tau_ext, children
                     ):
@@ -159,8 +155,7 @@ class _Analyser:
                 hint = leaves[0] if len(leaves) == 1 else (s.joint_id if not leaves else None)
                 single = iso.ft_segment_contact(
                     s.name,
-                    seg_local[i],
-                    origins[i],
+                    w_seg[i],
                     body_hint=hint,
                     active=inner_active,
                     internal_tau=inner_tau,
@@ -194,15 +189,12 @@ class _Analyser:
                 seg_amb = seg_amb or amb_s
                 if msg_s:
                     seg_msgs.append(msg_s)
-        est.tau_residual = tau_res
+        over = np.abs(tau_res) > iso.row_threshold
         if cfg.method == "jt" or not use_ft:
             jt, rd, amb, msg = iso.joint_torque_path(
                 tau_res, iso.all_rows, range(2, robot.model.njoints), None, "root"
             )
-        elif (
-            cfg.method == "auto"
-            and not (np.abs(tau_res[iso.root_rows]) > iso.row_threshold[iso.root_rows]).any()
-        ):
+        elif cfg.method == "auto" and not any(over.take(iso.root_rows).tolist()):
             jt, rd, amb, msg = [], 0, False, ""  # nothing on the parts no sensor sees
         elif cfg.method == "auto":
             jt, rd, amb, msg = iso.joint_torque_path(
@@ -219,32 +211,46 @@ class _Analyser:
                 jt = [iso._unisolated(_root_candidate(robot), tau_res[:6] * np.nan, "ft", "root")]
                 msg = "contact on a part no F/T sensor sees (use method 'auto' or 'jt')"
         contacts.extend(jt)
-        est.contacts = contacts
-        est.rank_deficit = rd + seg_rd
-        est.ambiguous = amb or seg_amb or any(not c.isolated for c in contacts)
         notes = [msg, *seg_msgs]
         for c in contacts:
             if not c.isolated and c.segment != "root" and c.kind == "unisolated":
                 notes.append(f"segment {c.segment}: the line of action meets no surface")
-        est.message = "; ".join(m for m in notes if m)
-        est.detected = bool(contacts)
-        est.detected_links = [c.link for c in contacts]
-        rows = tau_res[6:]
-        est.joint_active = np.abs(rows) > iso.joint_threshold
-        est.base_active = bool((np.abs(tau_res[:6]) > iso.base_threshold).any())
-        chain_of = robot.joint_chain
+        joint_active = over[6:]
         on = np.zeros(len(self.chain_names), dtype=bool)
-        on[self.chain_index[2:][est.joint_active]] = True
+        on[self.row_chain[joint_active]] = True
         for c in contacts:
             on[self.chain_index[c.body_joint]] = True
-        est.chains_active = dict(zip(self.chain_names, on.tolist(), strict=True))
-        del chain_of
-        return est
+        return Estimate(
+            t=t,
+            detected=bool(contacts),
+            contacts=contacts,
+            detected_links=[c.link for c in contacts],
+            rank_deficit=rd + seg_rd,
+            ambiguous=amb or seg_amb or any(not c.isolated for c in contacts),
+            tau_ext=tau_ext,
+            tau_residual=tau_res,
+            joint_active=joint_active,
+            base_active=any(over[:6].tolist()),
+            chains_active=dict(zip(self.chain_names, on.tolist(), strict=True)),
+            segment_wrench_world=seg_local,
+            segment_active=on_all,
+            qdd_hat=qdd,
+            segment_force_norm=None if norms is None else norms[:, 0],
+            segment_moment_norm=None if norms is None else norms[:, 1],
+            message="; ".join(m for m in notes if m),
+        )
 
 
-_EPS = np.zeros((3, 3, 3))
-_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
-_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (n, 3) arrays: skew(a_i) b_i."""
+    return ((a @ _SKEW_OF).reshape(-1, 3, 3) @ b[..., None]).reshape(-1, 3)
+
+
+# a @ _SKEW_OF, reshaped (3, 3), is the cross-product matrix of a
+_SKEW_OF = np.zeros((3, 9))
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _SKEW_OF[_j, 3 * _i + _k] = 1.0  # (a x b)_i = eps_ijk a_j b_k
+    _SKEW_OF[_k, 3 * _i + _j] = -1.0
 
 
 def _root_candidate(robot):
@@ -369,7 +375,12 @@ class Estimator:
         self._lag_state = None
         self._lag_prev = None
         self._smooth_state = None
-        self._tau_full = np.zeros(robot.nv)
+        n_buf = robot.nq + 2 * robot.nv + 6 * len(robot.sensors)
+        self._buffers = (np.zeros(n_buf), np.zeros(n_buf))
+        cuts = np.cumsum([robot.nq, robot.nv, robot.nv])
+        self._views = tuple(tuple(np.split(b, cuts)) for b in self._buffers)
+        self._current = 0
+        self._ones = np.ones(n_buf)
         self.noise = (
             NoiseTracker(self._analyser, self.config) if self.config.adaptive_thresholds else None
         )
@@ -416,22 +427,33 @@ class Estimator:
                 state for the next sample.
         """
         robot = self.robot
-        q = _as_vector("q", m.q, robot.nq)
-        v = _as_vector("v", m.v, robot.nv)
-        tau = _as_vector("tau", m.tau, robot.nj)
-        ft = _as_ft(robot, m.ft)
+        q_in = _as_vector("q", m.q, robot.nq)
+        v_in = _as_vector("v", m.v, robot.nv)
+        tau_in = _as_vector("tau", m.tau, robot.nj)
+        ft_in = _as_ft(robot, m.ft)
         t = float(m.t)
-        total = float(q.sum() + v.sum() + tau.sum()) + (0.0 if ft is None else float(ft.sum()))
+        # the sample is copied into one of two buffers: the observer keeps the previous
+        # sample's arrays without copying, and the other buffer holds them until the next one
+        buf = self._buffers[self._current]
+        q, v, tau_full, ft_flat = self._views[self._current]
+        q[:] = q_in
+        v[:] = v_in
+        tau_full[6:] = tau_in
+        ft = None
+        if ft_in is not None:
+            ft_flat[:] = ft_in.reshape(-1)
+            ft = ft_flat.reshape(ft_in.shape)
         quat = q[3:7]
-        if not (math.isfinite(t) and math.isfinite(total) and abs(quat @ quat - 1.0) < 2e-3):
+        if not (
+            math.isfinite(t) and math.isfinite(buf @ self._ones) and abs(quat @ quat - 1.0) < 2e-3
+        ):
             return Estimate(
                 t=t,
                 valid=False,
                 message="non-finite or non-normalised measurement; sample skipped",
             )
-        tau_full = self._tau_full
-        tau_full[6:] = tau
-        r = self.observer.update(t, q, v, tau_full).copy()
+        self._current ^= 1  # accepted: the next sample goes into the other buffer
+        r = self.observer.update(t, q, v, tau_full, owned=True).copy()
         if self.config.acceleration == "observer":
             qdd = pin.aba(self._model, self._aba_data, q, v, tau_full + r)
             est = self._analyser.analyse(
@@ -446,7 +468,7 @@ class Estimator:
             )
         else:
             prev = self._prev
-            self._prev = (t, q.copy(), v.copy(), None if ft is None else ft.copy())
+            self._prev = (t, q, v, ft)
             if prev is None:
                 return Estimate(t=t, valid=False, message="first sample: no acceleration yet")
             qdd = self.observer.last_acceleration
