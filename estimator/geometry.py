@@ -136,15 +136,14 @@ def line_piece_interval(
 def _interval_halfspaces(normals, offsets, origin, direction):
     denom = normals @ direction
     num = offsets - normals @ origin
-    parallel = np.abs(denom) < _EPS
-    if np.any(parallel & (num < 0.0)):
-        return None
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = num / denom
-    upper = ratio[(~parallel) & (denom > 0)]
-    lower = ratio[(~parallel) & (denom < 0)]
-    lam_enter = float(lower.max()) if lower.size else -math.inf
-    lam_exit = float(upper.min()) if upper.size else math.inf
+    enters = denom < -_EPS  # the line enters the half-space as lambda grows
+    leaves = denom > _EPS
+    crossing = enters | leaves
+    if not crossing.all() and np.any(num < 0.0, where=~crossing):
+        return None  # parallel to a face and outside it
+    ratio = np.divide(num, denom, out=np.empty_like(num), where=crossing)
+    lam_enter = float(ratio.max(where=enters, initial=-math.inf))
+    lam_exit = float(ratio.min(where=leaves, initial=math.inf))
     if lam_enter > lam_exit:
         return None
     return lam_enter, lam_exit

@@ -26,6 +26,8 @@ from .model import RobotModel
 from .types import ContactEstimate, EstimatorConfig
 
 _NO_HIT = (math.inf, -1)
+_PARALLEL = 1e-12  # |n . d| below this: the line is parallel to the face
+_FEASIBLE = 1e-12  # [m] slack of the feasibility test of a candidate entry point
 
 
 @dataclass(kw_only=True)
@@ -73,15 +75,35 @@ class Isolator:
         # tree structure
         self.parents = np.array(model.parents, dtype=int)
         self.subtree = [tuple(int(j) for j in model.subtrees[j]) for j in range(model.njoints)]
+        self._beyond = [frozenset(t[1:]) for t in self.subtree]  # strict descendants
+        self._children = [
+            tuple(c for c in self.subtree[j][1:] if self.parents[c] == j)
+            for j in range(model.njoints)
+        ]
+        self._following_cache: dict[tuple, list[int]] = {}
         self.vidx = np.array([model.idx_vs[j] for j in range(model.njoints)], dtype=int)
         self.row_joint = np.zeros(model.nv - 6, dtype=int)  # joint id of each joint row
         for j in range(2, model.njoints):
             self.row_joint[self.vidx[j] - 6] = j
         # pieces
         self.pieces = robot.collision.pieces
-        self.piece_rot = [p.placement_joint.rotation.copy() for p in self.pieces]
-        self.piece_pos = [p.placement_joint.translation.copy() for p in self.pieces]
-        self.piece_radius = np.array([_bounding_radius(p) for p in self.pieces])
+        # per piece, in the frame of its joint (rigid body): half-spaces (mesh, box), or the
+        # piece placement (other primitives), and a bounding sphere for quick rejection
+        self.piece_joint = [p.joint_id for p in self.pieces]
+        self._piece_halfspaces: list[tuple[np.ndarray, np.ndarray] | None] = []
+        self._piece_placement: list[tuple[np.ndarray, np.ndarray]] = []
+        self._piece_sphere: list[tuple[float, float, float, float]] = []
+        for p in self.pieces:
+            rot, pos = p.placement_joint.rotation, p.placement_joint.translation
+            self._piece_placement.append((rot.copy(), pos.copy()))
+            if p.kind in ("mesh", "box"):
+                normals = p.normals_piece @ rot.T
+                self._piece_halfspaces.append((normals, p.offsets_piece + normals @ pos))
+            else:
+                self._piece_halfspaces.append(None)
+            cx, cy, cz = pos.tolist()
+            self._piece_sphere.append((cx, cy, cz, _bounding_radius(p) ** 2))
+        self._entry_face: dict[int, int] = {}
         self.body_pieces: dict[int, list[int]] = {}
         for i, p in enumerate(self.pieces):
             self.body_pieces.setdefault(p.joint_id, []).append(i)
@@ -155,8 +177,8 @@ class Isolator:
         idx = self.segment_rows_internal[sensor_name]
         internal = tau_ext.copy()
         for joint, w in children:
-            internal[idx] -= self.jacobian_world(joint)[:, idx].T @ w
-        over = np.abs(internal[idx]) > self.row_threshold[idx]
+            internal[idx] -= (w @ self.jacobian_world(joint)).take(idx)
+        over = (np.abs(internal.take(idx)) > self.row_threshold.take(idx)).tolist()
         active = {j for j, on in zip(joints, over, strict=True) if on}
         return internal, active
 
@@ -166,10 +188,11 @@ class Isolator:
         if not joints:
             return True
         idx = self.segment_rows_internal[sensor_name]
-        pred = self.jacobian_world(body_joint)[:, idx].T @ w_seg_origin
+        pred = w_seg_origin @ self.jacobian_world(body_joint)
         for joint, w in children:
-            pred = pred + self.jacobian_world(joint)[:, idx].T @ w
-        return bool(np.all(np.abs(tau_ext[idx] - pred) <= self.row_threshold[idx]))
+            pred += w @ self.jacobian_world(joint)
+        err = np.abs(tau_ext.take(idx) - pred.take(idx))
+        return bool((err <= self.row_threshold.take(idx)).all())
 
     def jacobian_world(self, joint: int) -> np.ndarray:
         """(6, nv) Jacobian of the body's spatial velocity at the world origin (read-only)."""
@@ -189,11 +212,8 @@ class Isolator:
     # ------------------------------------------------------------------ detection helpers
     def leaves(self, active: set[int]) -> list[int]:
         """Active joints with no active joint further out (tree-aware 'last joint over thr')."""
-        out = []
-        for j in sorted(active):
-            if not any(c in active for c in self.subtree[j][1:]):
-                out.append(j)
-        return out
+        beyond = self._beyond
+        return [j for j in sorted(active) if active.isdisjoint(beyond[j])]
 
     def active_joints(self, tau: np.ndarray, joints) -> set[int]:
         """Joints (ids, among ``joints``) whose external torque exceeds the threshold."""
@@ -224,20 +244,68 @@ class Isolator:
         """Every (entry lambda, piece) of the line over the given pieces, nearest first."""
         out = []
         oMi = self.data.oMi
+        frames: dict[int, tuple] = {}
         for i in piece_ids:
-            p = self.pieces[i]
-            mj = oMi[p.joint_id]
-            rot = mj.rotation @ self.piece_rot[i]
-            pos = mj.rotation @ self.piece_pos[i] + mj.translation
-            rel = x0 - pos
-            along = rel @ d
-            if rel @ rel - along * along > self.piece_radius[i] ** 2:
+            j = self.piece_joint[i]
+            frame = frames.get(j)
+            if frame is None:
+                mj = oMi[j]
+                rot = mj.rotation
+                xj = (x0 - mj.translation) @ rot  # the line in the joint frame
+                dj = d @ rot
+                frame = frames[j] = (xj, dj, *xj.tolist(), *dj.tolist())
+            xj, dj, x, y, z, u, v, w = frame
+            cx, cy, cz, r2 = self._piece_sphere[i]
+            rx, ry, rz = x - cx, y - cy, z - cz
+            along = rx * u + ry * v + rz * w
+            if rx * rx + ry * ry + rz * rz - along * along > r2:
                 continue
-            hit = line_piece_interval(p, rot.T @ rel, rot.T @ d)
-            if hit is not None:
-                out.append((hit[0], i))
+            halfspaces = self._piece_halfspaces[i]
+            if halfspaces is not None:
+                lam = self._entry_halfspaces(i, halfspaces, xj, dj)
+            else:
+                rot, pos = self._piece_placement[i]
+                hit = line_piece_interval(self.pieces[i], (xj - pos) @ rot, dj @ rot)
+                lam = None if hit is None else hit[0]
+            if lam is not None:
+                out.append((lam, i))
         out.sort()
         return out
+
+    def _entry_halfspaces(self, i: int, halfspaces, origin, direction) -> float | None:
+        """Entry lambda of the line into a polytope piece (joint frame), or None.
+
+        The face the line entered through last time is tried first: if the line still enters
+        through it and the entry point satisfies every half-space, it is the entry (for a convex
+        polytope a feasible point on an entering face is the largest entering lambda), which
+        needs one product with the face normals instead of the full interval computation.
+        """
+        normals, offsets = halfspaces
+        k = self._entry_face.get(i)
+        if k is not None:
+            nk = normals[k]
+            dk = float(nk @ direction)
+            if dk < -_PARALLEL:
+                lam = float(offsets[k] - nk @ origin) / dk
+                point = origin + lam * direction
+                if (normals @ point <= offsets + _FEASIBLE).all():
+                    return lam
+        denom = normals @ direction
+        num = offsets - normals @ origin
+        enters = denom < -_PARALLEL
+        leaves = denom > _PARALLEL
+        crossing = enters | leaves
+        if not crossing.all() and np.any(num < 0.0, where=~crossing):
+            return None  # parallel to a face and outside it
+        ratio = np.divide(num, denom, out=np.full_like(num, -math.inf), where=enters)
+        k = int(ratio.argmax())
+        lam_enter = float(ratio[k])
+        lam_exit = float(np.divide(num, denom, where=leaves, out=np.full_like(num, math.inf)).min())
+        if lam_enter > lam_exit:
+            return None
+        if lam_enter > -math.inf:
+            self._entry_face[i] = k
+        return lam_enter
 
     def quiet_consistent(self, candidate: int, body: int, wrench_origin, tau: np.ndarray) -> bool:
         """Whether a wrench on ``body`` (beyond ``candidate``) agrees with the quiet joints.
@@ -274,14 +342,18 @@ class Isolator:
         ``accept(body_joint)`` may veto bodies (see ``intersect``).
         Returns (point or None, piece index or -1, line point, line direction, pure moment).
         """
-        f, m = wrench_origin[:3], wrench_origin[3:]
-        fn = float(np.linalg.norm(f))
-        if fn < 1e-9:
+        fx, fy, fz, mx, my, mz = wrench_origin.tolist()
+        fn2 = fx * fx + fy * fy + fz * fz
+        if fn2 < 1e-18:
             nan = np.full(3, np.nan)
-            return None, -1, nan, nan, m.copy()
-        d = f / fn
-        x0 = _cross3(f, m) / (fn * fn)
-        pure = (m @ d) * d
+            return None, -1, nan, nan, wrench_origin[3:].copy()
+        fn = math.sqrt(fn2)
+        ux, uy, uz = fx / fn, fy / fn, fz / fn
+        d = np.array((ux, uy, uz))
+        # the point of the line closest to the origin: f x m / |f|^2
+        x0 = np.array((fy * mz - fz * my, fz * mx - fx * mz, fx * my - fy * mx)) / fn2
+        along = mx * ux + my * uy + mz * uz
+        pure = np.array((along * ux, along * uy, along * uz))
         lam, piece = self.intersect(x0, d, piece_ids, accept)
         if piece < 0:
             return None, -1, x0, d, pure
@@ -559,6 +631,10 @@ class Isolator:
         the body of the last joint over threshold may come from a body further out whose own
         joint torque happened to be small.
         """
+        key = (joint, frozenset(active), frozenset(taken), id(allowed_links))
+        out = self._following_cache.get(key)
+        if out is not None:
+            return out
         out = []
         stack = [joint]
         while stack:
@@ -566,9 +642,12 @@ class Isolator:
             for i in self.body_pieces.get(j, ()):
                 if allowed_links is None or self.pieces[i].link in allowed_links:
                     out.append(i)
-            for c in self.subtree[j][1:]:
-                if self.parents[c] == j and c not in active and c not in taken:
+            for c in self._children[j]:
+                if c not in active and c not in taken:
                     stack.append(c)
+        if len(self._following_cache) > 1024:
+            self._following_cache.clear()
+        self._following_cache[key] = out
         return out
 
     def _add_leaves(self, cands, active, allowed_links) -> None:
