@@ -1,4 +1,5 @@
-"""Command line: ``python -m scenes run FILE.toml [--json OUT] [--trace OUT.npz]`` or ``--all``."""
+"""Command line: ``python -m scenes run FILE.toml [--json OUT] [--trace OUT.npz]`` or ``--all``;
+``python -m scenes bench [FILE.toml ...] [--all]``: CPU microseconds per tick for each part."""
 
 from __future__ import annotations
 
@@ -20,7 +21,23 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--trace", help="write the measurements (estimator NPZ log) to this file")
     run.add_argument("--duration", type=float, help="shorten each run to this many seconds")
     sub.add_parser("list", help="list the shipped scenarios")
+    bench = sub.add_parser(
+        "bench",
+        help="CPU microseconds per tick for each part of a run (mj_step, controller, bridge, "
+        "truth, estimator, runner) and the real-time factor",
+    )
+    bench.add_argument(
+        "files",
+        nargs="*",
+        help="scenario TOML files or shipped names (default: standing_still push_torso "
+        "noisy_push table_torso fixed_arm_push)",
+    )
+    bench.add_argument("--all", action="store_true", help="every shipped scenario")
+    bench.add_argument("--duration", type=float, help="shorten each run to this many seconds")
+    bench.add_argument("--json", help="write the figures as JSON to this file")
     args = parser.parse_args(argv)
+    if args.command == "bench":
+        return _bench(args, parser)
 
     if args.command == "list":
         for p in shipped_scenarios():
@@ -68,6 +85,31 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.json, "w") as fh:
             json.dump(reports[0] if len(reports) == 1 else reports, fh, indent=2, default=float)
     return 0 if all(r["passed"] for r in reports) else 1
+
+
+def _bench(args, parser) -> int:
+    from . import bench
+
+    if args.duration is not None and not args.duration > 0:
+        parser.error(f"--duration must be > 0, got {args.duration}")
+    if args.all:
+        files = [str(p) for p in shipped_scenarios()]
+    else:
+        files = bench.resolve(args.files or bench.DEFAULT_SCENARIOS)
+    overhead = bench.timer_overhead_us()
+    rows = []
+    for f in files:
+        try:
+            rows.append(bench.bench_scenario(f, duration=args.duration, overhead=overhead))
+        except ScenarioError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"  {rows[-1]['scenario']}: {rows[-1]['plain_us_per_tick']:.0f} us/tick", flush=True)
+    print(bench.format_table(rows, overhead))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"rows": rows, "timer_overhead_us": list(overhead)}, fh, indent=2)
+    return 0
 
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@ f_pin = T f_mj (power f . v is invariant because T is orthogonal).
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import mujoco
@@ -42,6 +44,16 @@ class Bridge:
             base_pose = (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
         self.base_pos = np.asarray(base_pose[0], dtype=float).copy()
         self.base_quat_wxyz = np.asarray(base_pose[1], dtype=float).copy()
+        # gather indices, so that one take() per tick does the reordering
+        qadr = np.asarray(self.qadr, dtype=np.intp)
+        dadr = np.asarray(self.dadr, dtype=np.intp)
+        if self.free:  # qpos [p, w x y z, joints] -> q [p, x y z w, joints]
+            self._q_src = np.concatenate((np.array([0, 1, 2, 4, 5, 6, 3], dtype=np.intp), qadr))
+        else:
+            self._q_src = qadr
+            w = self.base_quat_wxyz
+            self._q_base = np.concatenate((self.base_pos, w[1:4], w[:1]))
+        self._v_src = np.concatenate((np.arange(6, dtype=np.intp), dadr)) if self.free else dadr
 
     def base_rotation(self, qpos: np.ndarray) -> np.ndarray:
         """Base orientation (3x3, base to world)."""
@@ -51,26 +63,19 @@ class Bridge:
 
     def q_pin(self, qpos: np.ndarray) -> np.ndarray:
         """(nq,) Pinocchio configuration from MuJoCo qpos."""
-        q = np.empty(self.nq)
         if self.free:
-            q[:3] = qpos[:3]
-            w = qpos[3:7]
-        else:
-            q[:3] = self.base_pos
-            w = self.base_quat_wxyz
-        q[3:6] = w[1:4]
-        q[6] = w[0]
-        q[7:] = qpos[self.qadr]
-        return q
+            return np.take(qpos, self._q_src)
+        return np.concatenate((self._q_base, np.take(qpos, self._q_src)))
 
     def v_pin(self, qpos: np.ndarray, qvel: np.ndarray, rotation=None) -> np.ndarray:
         """(nv,) Pinocchio LOCAL velocity from MuJoCo qvel."""
-        v = np.zeros(self.nv)
-        if self.free:
-            R = self.base_rotation(qpos) if rotation is None else rotation
-            v[:3] = R.T @ qvel[:3]
-            v[3:6] = qvel[3:6]
-        v[6:] = qvel[self.dadr]
+        if not self.free:
+            v = np.zeros(self.nv)
+            v[6:] = np.take(qvel, self._v_src)
+            return v
+        R = self.base_rotation(qpos) if rotation is None else rotation
+        v = np.take(qvel, self._v_src)
+        v[:3] = R.T @ qvel[:3]
         return v
 
     def force_pin(self, f_mj: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -78,11 +83,12 @@ class Bridge:
 
         In fixed mode the base rows are left zero (MuJoCo has no base dofs).
         """
-        f = np.zeros(self.nv)
-        if self.free:
-            f[:3] = rotation.T @ f_mj[:3]
-            f[3:6] = f_mj[3:6]
-        f[6:] = f_mj[self.dadr]
+        if not self.free:
+            f = np.zeros(self.nv)
+            f[6:] = np.take(f_mj, self._v_src)
+            return f
+        f = np.take(f_mj, self._v_src)
+        f[:3] = rotation.T @ f_mj[:3]
         return f
 
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray, q: np.ndarray, v=None) -> None:
@@ -172,7 +178,18 @@ class NoiseModel:
     def __init__(self, config: NoiseConfig) -> None:
         self.config = config
         self.rng = np.random.default_rng(config.seed)
-        self.buffers: dict[str, list[np.ndarray]] = {}
+        self.buffers: dict[str, deque[np.ndarray]] = {}
+        # per channel: the active parts, each with its delay buffer (None without delay), and
+        # whether one part covers the whole value (the config is frozen)
+        self._plan: dict[str, tuple[list, bool]] = {}
+        for channel in self.CHANNELS:
+            plan = []
+            for key, idx, cfg in self._parts(channel):
+                if cfg.active:
+                    buf = self.buffers.setdefault(key, deque(maxlen=max(cfg.delay, 0) + 1))
+                    plan.append((idx, cfg, buf if cfg.delay > 0 else None))
+            whole = len(plan) == 1 and plan[0][0] is Ellipsis
+            self._plan[channel] = (plan, whole)
 
     def _parts(self, channel: str):
         """(buffer key, index into the flat value, ChannelNoise) of each part of a channel."""
@@ -190,37 +207,50 @@ class NoiseModel:
         """Corrupted copy of one channel's clean value (call once per tick per channel)."""
         if clean is None:
             return None
-        out = np.array(clean, dtype=float)
-        for key, idx, cfg in self._parts(channel):
-            if not cfg.active:
-                continue
-            buf = self.buffers.setdefault(key, [])
-            buf.append(np.array(clean[idx], dtype=float))
-            if len(buf) > cfg.delay + 1:
-                buf.pop(0)
-            x = buf[0].copy()
+        entry = self._plan.get(channel)
+        if entry is None:
+            self._parts(channel)  # raises for an unknown channel
+            entry = ([], False)
+        plan, whole = entry
+        out = None if whole else np.array(clean, dtype=float)
+        for idx, cfg, buf in plan:
+            x = np.array(clean[idx], dtype=float)
+            if buf is not None:  # delayed: the value of ``delay`` ticks ago
+                buf.append(x)
+                x = buf[0].copy()
             if channel == "q":
-                noise = cfg.std * self.rng.standard_normal(x.shape[0] - 1) if cfg.std else None
-                x[:3] += cfg.bias + (noise[:3] if noise is not None else 0.0)
-                x[7:] += cfg.bias + (noise[6:] if noise is not None else 0.0)
-                if noise is not None:
+                if cfg.std:
+                    noise = cfg.std * self.rng.standard_normal(x.shape[0] - 1)
+                    if cfg.bias:
+                        x[:3] += cfg.bias + noise[:3]
+                        x[7:] += cfg.bias + noise[6:]
+                    else:
+                        x[:3] += noise[:3]
+                        x[7:] += noise[6:]
                     x[3:7] = _perturb_quat_xyzw(x[3:7], noise[3:6])
+                elif cfg.bias:
+                    x[:3] += cfg.bias
+                    x[7:] += cfg.bias
             else:
-                x += cfg.bias
+                if cfg.bias:
+                    x += cfg.bias
                 if cfg.std:
                     x += cfg.std * self.rng.standard_normal(x.shape)
+            if whole:
+                return x
             out[idx] = x
         return out
 
 
 def _perturb_quat_xyzw(q_xyzw: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(rotvec))
+    angle = math.sqrt(rotvec.dot(rotvec))  # = np.linalg.norm, bit for bit
     if angle < 1e-15:
         return q_xyzw
-    axis = rotvec / angle
-    dq = np.r_[axis * np.sin(0.5 * angle), np.cos(0.5 * angle)]
-    x1, y1, z1, w1 = q_xyzw
-    x2, y2, z2, w2 = dq
+    half = 0.5 * angle
+    sin_half = math.sin(half)
+    x2, y2, z2 = (a / angle * sin_half for a in rotvec.tolist())
+    w2 = math.cos(half)
+    x1, y1, z1, w1 = q_xyzw.tolist()
     out = np.array(
         [
             w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
@@ -229,4 +259,4 @@ def _perturb_quat_xyzw(q_xyzw: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
             w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
         ]
     )
-    return out / np.linalg.norm(out)
+    return out / math.sqrt(out.dot(out))

@@ -94,6 +94,11 @@ class ActivePush:
     start: float
     force: np.ndarray  # (3,) peak force, world or link axes
     released: bool = False
+    label: str = ""  # name in reports: the push's name, or "push<id>"
+
+    def __post_init__(self) -> None:
+        if not self.label:
+            self.label = self.push.name or f"push{self.id}"
 
     def end(self) -> float:
         """Time the push stops acting [s] (inf for "hold")."""

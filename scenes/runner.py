@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 import numpy as np
@@ -55,16 +55,218 @@ class _EventLog:
         self.true_link_counts: Counter = Counter()
 
 
+def _norm(x: np.ndarray) -> float:
+    """Euclidean norm of a 1-D float array: the operations of ``np.linalg.norm``, bit for bit,
+    without its Python overhead."""
+    return math.sqrt(x.dot(x))
+
+
+class _TraceBuffer:
+    """Per-tick measurements and true external forces, preallocated for ``n`` ticks."""
+
+    def __init__(self, n: int, robot) -> None:
+        self.n = 0
+        self.t = np.empty(n)
+        self.q = np.empty((n, robot.nq))
+        self.v = np.empty((n, robot.nv))
+        self.tau = np.empty((n, robot.nj))
+        self.ft = np.empty((n, len(robot.sensors), 6))
+        self.tau_ext_true = np.empty((n, robot.nv))
+
+    def add(self, m, tau_ext_true: np.ndarray) -> None:
+        k = self.n
+        self.t[k] = m.t
+        self.q[k] = m.q
+        self.v[k] = m.v
+        self.tau[k] = m.tau
+        if m.ft is not None:
+            self.ft[k] = m.ft
+        self.tau_ext_true[k] = tau_ext_true
+        self.n = k + 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        k = self.n
+        names = ("t", "q", "v", "tau", "ft", "tau_ext_true")
+        return {name: getattr(self, name)[:k] for name in names}
+
+
 def _aggregate(contacts):
     """(link, point, force) of a group of true contacts: force-weighted centroid, total force."""
     forces = np.array([c.wrench_world[:3] for c in contacts])
-    weights = np.linalg.norm(forces, axis=1)
+    weights = np.sqrt((forces * forces).sum(axis=1))  # np.linalg.norm(axis=1)'s operations
     total = forces.sum(axis=0)
     if weights.sum() <= 0:
         return None
     point = (np.array([c.point_world for c in contacts]) * weights[:, None]).sum(0) / weights.sum()
     link = contacts[int(np.argmax(weights))].link
     return link, point, total
+
+
+class _Scorer:
+    """Scores one run tick by tick: events against the true contacts, false alarms, and the
+    observer against the filtered true external force."""
+
+    def __init__(self, sc: Scenario, sim: Simulation, cfg, events: dict, source_of: dict):
+        robot = sim.robot
+        self.sim = sim
+        self.robot = robot
+        self.events = events
+        self.source_of = source_of
+        self.jt = cfg.method == "jt"
+        self.dt = sc.sim.dt
+        self.kdt = cfg.observer_gain * self.dt
+        self.settle = sc.settle_window_ms * 1e-3
+        self.need_contacts = bool(sc.impacts or sc.tables)
+        floor_links: set[str] = set()
+        if sc.sim.mode != "floating":
+            for foot in sim.sim_data.feet:
+                floor_links |= set(robot.link_descendants(foot))
+        body_of = {n: robot.link_joint_id(n) for n in robot.link_names}
+        if sc.sim.mode == "fixed":  # the mount holds the base: contacts on its body are expected
+            floor_links |= {n for n, j in body_of.items() if j == 1}
+        self.floor_links = floor_links
+        self.body_of = body_of
+        self.filt = np.zeros(robot.nv)
+        self.prev_true = np.zeros(robot.nv)
+        self.have_prev = False
+        self.tmp = np.empty(robot.nv)
+        self.obs_rel = 0.0
+        self.false_alarms = 0
+        self.false_alarm_ticks = 0
+        self.false_alarm_at: list[dict] = []
+        self.alarm_prev = False
+        self.last_active = -math.inf
+        self.history: deque[tuple[float, dict]] = deque(maxlen=4)
+
+    def seg_of(self, link: str) -> str | None:
+        """Segment label the estimator gives contacts on ``link`` (all "root" on the jt path)."""
+        return "root" if self.jt else self.robot.link_segment.get(link)
+
+    def tick(self, m, e, true_tau: np.ndarray) -> None:
+        """Score one tick: its measurement, the estimate it gave and the true external force."""
+        filt, tmp = self.filt, self.tmp
+        if self.have_prev:  # in place, the same operations as (1 - kdt) filt + kdt prev_true
+            filt *= 1.0 - self.kdt
+            np.multiply(self.prev_true, self.kdt, out=tmp)
+            filt += tmp
+        self.prev_true[:] = true_tau
+        self.have_prev = True
+        if e.valid and e.tau_ext is not None:
+            np.subtract(e.tau_ext, filt, out=tmp)
+            self.obs_rel = max(self.obs_rel, _norm(tmp) / max(1.0, _norm(filt)))
+        events = self.events
+        # ---- truth per event
+        active: dict[str, tuple] = {}
+        if self.need_contacts:
+            groups: dict[str, list] = {}
+            source_of = self.source_of
+            for c in self.sim.truth(floor=False).contacts:
+                name = source_of.get(c.source)
+                if name is not None:
+                    groups.setdefault(name, []).append(c)
+            link_segment = self.robot.link_segment
+            for name, cs in groups.items():
+                # one F/T segment per event (a sensor sees only the resultant of its
+                # segment's contacts): the one carrying the largest force
+                per_seg: dict[str, list] = {}
+                for c in cs:
+                    per_seg.setdefault(link_segment.get(c.link, ""), []).append(c)
+                aggs = [a for a in map(_aggregate, per_seg.values()) if a is not None]
+                if aggs:
+                    active[name] = max(aggs, key=lambda a: _norm(a[2]))
+        # the simulation makes new point and force arrays every tick: no copies needed
+        for link, p, f, name, _ in self.sim.applied_pushes():
+            if name in events and name not in active and _norm(f) > 0:
+                active[name] = (link, p, f)
+        # onsets on the truth timeline
+        t_now = m.t
+        for name in active:
+            ev = events[name]
+            if ev.onset is None:
+                ev.onset = t_now
+        history = self.history
+        history.append((t_now, active))
+        if not e.valid:
+            return
+        # the estimate describes sample e.t (one sample late with finite-difference acceleration);
+        # detection latency counts from when it is available (t_now)
+        t = float(e.t)
+        half_dt = 0.5 * self.dt
+        active = {}
+        for th, a in reversed(history):
+            if abs(th - t) < half_dt:
+                active = a
+                break
+        floor_links = self.floor_links
+        unexpected = [c for c in e.contacts if c.link not in floor_links]
+        alarm = bool(unexpected)
+        if active:
+            self.last_active = t
+        elif t - self.last_active > GRACE_S and t >= WARMUP_S:
+            if alarm:
+                self.false_alarm_ticks += 1
+                if not self.alarm_prev:
+                    self.false_alarms += 1
+                    if len(self.false_alarm_at) < 10:
+                        self.false_alarm_at.append(
+                            {"t": t, "links": sorted({c.link for c in unexpected})}
+                        )
+        self.alarm_prev = alarm
+        if active:
+            self._match(e, t, t_now, active, unexpected)
+
+    def _match(self, e, t: float, t_now: float, active: dict, unexpected: list) -> None:
+        """Greedy matching of estimated contacts to the active events, and their scores."""
+        floor_links, seg_of, events = self.floor_links, self.seg_of, self.events
+        cands = [c for c in e.contacts if all(map(math.isfinite, c.point_world.tolist()))]
+        pairs = []
+        for name, (link, p, _) in active.items():
+            seg = seg_of(link)
+            allowed = [
+                c
+                for c in cands
+                if c.segment == seg and (c.link not in floor_links or link in floor_links)
+            ]
+            for c in allowed:
+                pairs.append((_norm(c.point_world - p), name, id(c), c))
+        pairs.sort(key=lambda x: x[0])
+        used_c, used_e = set(), set()
+        match = {}
+        for dist, name, cid, c in pairs:
+            if name in used_e or cid in used_c:
+                continue
+            used_e.add(name)
+            used_c.add(cid)
+            match[name] = (dist, c)
+        settle = self.settle
+        body_of = self.body_of
+        for name, (link, _, f) in active.items():
+            ev = events[name]
+            ev.last = t
+            ev.true_link_counts[link] += 1
+            fn = _norm(f)
+            ev.f_true_max = max(ev.f_true_max, fn)
+            if ev.detect is None:
+                seg = seg_of(link)
+                if any(c.segment == seg for c in unexpected):
+                    ev.detect = t_now
+            mt = match.get(name)
+            if mt is not None:
+                ev.f_est_max = max(ev.f_est_max, _norm(mt[1].wrench_world[:3]))
+            if t < ev.onset + settle - 1e-9:
+                continue
+            ev.f_true.append(fn)
+            if mt is None:
+                ev.link_ok.append(False)
+                ev.pos_err.append(math.nan)
+                ev.force_err.append(math.nan)
+                ev.links_est.append("")
+                continue
+            dist, c = mt
+            ev.pos_err.append(dist)
+            ev.force_err.append(_norm(c.wrench_world[:3] - f) / max(fn, 1e-9))
+            ev.link_ok.append(body_of.get(c.link) == body_of.get(link))
+            ev.links_est.append(c.link)
 
 
 def run_scenario(
@@ -103,21 +305,6 @@ def run_scenario(
     cfg = EstimatorConfig(dt=sc.sim.dt, **settings)
     est = Estimator(robot, cfg)
 
-    def seg_of(link: str) -> str | None:
-        """Segment label the estimator gives contacts on ``link`` (all "root" on the jt path)."""
-        return "root" if cfg.method == "jt" else robot.link_segment.get(link)
-
-    dt = sc.sim.dt
-    kdt = cfg.observer_gain * dt
-
-    floor_links: set[str] = set()
-    if sc.sim.mode != "floating":
-        for foot in sim.sim_data.feet:
-            floor_links |= set(robot.link_descendants(foot))
-    body_of = {n: robot.link_joint_id(n) for n in robot.link_names}
-    if sc.sim.mode == "fixed":  # the mount holds the base: contacts on the base body are expected
-        floor_links |= {n for n, j in body_of.items() if j == 1}
-
     tol_global = sc.tolerances
     events: dict[str, _EventLog] = {}
     source_of: dict[str, str] = {}
@@ -138,20 +325,13 @@ def run_scenario(
         )
         source_of[f"table_{i}"] = tab.name
     pending = list(sc.pushes)
-    need_contacts = bool(sc.impacts or sc.tables)
+    scorer = _Scorer(sc, sim, cfg, events, source_of)
 
+    dt = sc.sim.dt
     n = int(round(dur / dt))
-    rec = {"t": [], "q": [], "v": [], "tau": [], "ft": [], "tau_ext_true": []} if trace else None
-    filt = np.zeros(robot.nv)
-    prev_true = None
-    obs_rel = 0.0
-    false_alarms = 0
-    false_alarm_ticks = 0
-    false_alarm_at: list[dict] = []
-    alarm_prev = False
-    last_active = -math.inf
-    history: list[tuple[float, dict]] = []
+    rec = _TraceBuffer(n, robot) if trace else None
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     ticks = 0
     for _ in range(n):
         t_next = sim.time
@@ -167,129 +347,13 @@ def run_scenario(
         m = sim.measurement()
         e = est.step(m)
         true_tau = sim.true_tau_ext()
-        if prev_true is not None:
-            filt = (1.0 - kdt) * filt + kdt * prev_true
-        prev_true = true_tau.copy()
-        if e.valid and e.tau_ext is not None:
-            obs_rel = max(
-                obs_rel,
-                float(np.linalg.norm(e.tau_ext - filt)) / max(1.0, float(np.linalg.norm(filt))),
-            )
         if rec is not None:
-            rec["t"].append(m.t)
-            rec["q"].append(m.q)
-            rec["v"].append(m.v)
-            rec["tau"].append(m.tau)
-            rec["ft"].append(m.ft if m.ft is not None else np.zeros((0, 6)))
-            rec["tau_ext_true"].append(true_tau)
-        # ---- truth per event
-        active: dict[str, tuple] = {}
-        tick = sim._tick
-        if need_contacts:
-            groups: dict[str, list] = {}
-            for c in sim.truth().contacts:
-                name = source_of.get(c.source)
-                if name is not None:
-                    groups.setdefault(name, []).append(c)
-            for name, cs in groups.items():
-                # one F/T segment per event (a sensor sees only the resultant of its
-                # segment's contacts): the one carrying the largest force
-                per_seg: dict[str, list] = {}
-                for c in cs:
-                    per_seg.setdefault(robot.link_segment.get(c.link, ""), []).append(c)
-                aggs = [a for a in map(_aggregate, per_seg.values()) if a is not None]
-                if aggs:
-                    active[name] = max(aggs, key=lambda a: float(np.linalg.norm(a[2])))
-        else:
-            for link, p, f, name, _ in tick[6]:
-                if name in events and float(np.linalg.norm(f)) > 0:
-                    active[name] = (link, np.array(p), np.array(f))
-        for link, p, f, name, _ in tick[6]:
-            if name in events and name not in active and float(np.linalg.norm(f)) > 0:
-                active[name] = (link, np.array(p), np.array(f))
-        # onsets on the truth timeline
-        t_now = m.t
-        for name in active:
-            ev = events[name]
-            if ev.onset is None:
-                ev.onset = t_now
-        history.append((t_now, active))
-        if len(history) > 4:
-            history.pop(0)
-        if not e.valid:
-            continue
-        # the estimate describes sample e.t (one sample late with finite-difference acceleration);
-        # detection latency counts from when it is available (t_now)
-        t = float(e.t)
-        active = next((a for th, a in reversed(history) if abs(th - t) < 0.5 * dt), {})
-        unexpected = [c for c in e.contacts if c.link not in floor_links]
-        alarm = bool(unexpected)
-        if active:
-            last_active = t
-        elif t - last_active > GRACE_S and t >= WARMUP_S:
-            if alarm:
-                false_alarm_ticks += 1
-                if not alarm_prev:
-                    false_alarms += 1
-                    if len(false_alarm_at) < 10:
-                        false_alarm_at.append(
-                            {"t": t, "links": sorted({c.link for c in unexpected})}
-                        )
-        alarm_prev = alarm
-        if not active:
-            continue
-        # ---- greedy matching of estimated contacts to active events
-        cands = [c for c in e.contacts if np.all(np.isfinite(c.point_world))]
-        pairs = []
-        for name, (link, p, _) in active.items():
-            seg = seg_of(link)
-            allowed = [
-                c
-                for c in cands
-                if c.segment == seg and (c.link not in floor_links or link in floor_links)
-            ]
-            for c in allowed:
-                pairs.append((float(np.linalg.norm(c.point_world - p)), name, id(c), c))
-        pairs.sort(key=lambda x: x[0])
-        used_c, used_e = set(), set()
-        match = {}
-        for dist, name, cid, c in pairs:
-            if name in used_e or cid in used_c:
-                continue
-            used_e.add(name)
-            used_c.add(cid)
-            match[name] = (dist, c)
-        settle = sc.settle_window_ms * 1e-3
-        for name, (link, _, f) in active.items():
-            ev = events[name]
-            ev.last = t
-            ev.true_link_counts[link] += 1
-            fn = float(np.linalg.norm(f))
-            ev.f_true_max = max(ev.f_true_max, fn)
-            if ev.detect is None:
-                seg = seg_of(link)
-                if any(c.segment == seg for c in unexpected):
-                    ev.detect = t_now
-            mt = match.get(name)
-            if mt is not None:
-                ev.f_est_max = max(ev.f_est_max, float(np.linalg.norm(mt[1].wrench_world[:3])))
-            if t < ev.onset + settle - 1e-9:
-                continue
-            ev.f_true.append(fn)
-            if mt is None:
-                ev.link_ok.append(False)
-                ev.pos_err.append(math.nan)
-                ev.force_err.append(math.nan)
-                ev.links_est.append("")
-                continue
-            dist, c = mt
-            ev.pos_err.append(dist)
-            ev.force_err.append(float(np.linalg.norm(c.wrench_world[:3] - f)) / max(fn, 1e-9))
-            ev.link_ok.append(body_of.get(c.link) == body_of.get(link))
-            ev.links_est.append(c.link)
+            rec.add(m, true_tau)
+        scorer.tick(m, e, true_tau)
         if sim.diverged:
             break
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
     sim_time = ticks * dt
     rtf = sim_time / wall if wall > 0 else math.inf
 
@@ -302,6 +366,7 @@ def run_scenario(
         failures += [f"{ev.name}: {x}" for x in r["failures"]]
         report_events.append(r)
     tol = sc.tolerances
+    false_alarms, obs_rel = scorer.false_alarms, scorer.obs_rel
     if "false_alarms" in tol and false_alarms > tol["false_alarms"]:
         failures.append(f"false_alarms {false_alarms} > {tol['false_alarms']:g}")
     if "observer_rel" in tol and obs_rel > tol["observer_rel"]:
@@ -321,16 +386,17 @@ def run_scenario(
         "rtf": rtf,
         "sim_time_s": sim_time,
         "wall_time_s": wall,
+        "cpu_time_s": cpu,
         "false_alarms": false_alarms,
-        "false_alarm_ticks": false_alarm_ticks,
-        "false_alarm_onsets": false_alarm_at,
+        "false_alarm_ticks": scorer.false_alarm_ticks,
+        "false_alarm_onsets": scorer.false_alarm_at,
         "observer_rel_error": obs_rel,
         "fallen": bool(sim.fallen),
         "sim_events": [{"t": t, "kind": k, "detail": d} for t, k, d in sim.events],
         "events": report_events,
     }
     if trace:
-        _write_trace(trace, rec, robot, sc, dt)
+        _write_trace(trace, rec.arrays(), robot, sc, dt)
         report["trace"] = str(trace)
     return report
 

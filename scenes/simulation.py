@@ -27,6 +27,8 @@ from .truth import GroundTruth, TrueContact
 
 FALL_HEIGHT_RATIO = 0.6
 FALL_TILT_DEG = 45.0
+_FALL_UP_MIN = math.cos(math.radians(FALL_TILT_DEG))
+_BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,6 +88,13 @@ class SimConfig:
     balance: bool = True
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3,) a x b, with the same operations as ``np.cross`` (bit for bit) at a tenth of its cost."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
 class Simulation:
     """A humanoid in MuJoCo that the estimator can be run against. Not thread-safe.
 
@@ -137,7 +146,34 @@ class Simulation:
         self._need_rne = (
             config.balance and config.mode == "standing" and len(self.robot.sensors) == 0
         )
+        self._cache_views()
         self.reset()
+
+    def _cache_views(self) -> None:
+        """Views of the MjData arrays and per-geom tables the tick reads (MjData is never
+        reallocated, so the views stay valid; reading them through ``self.data`` builds a new
+        array object on every access)."""
+        from estimator.types import Measurement
+
+        self._Measurement = Measurement
+        m, d, b = self.model, self.data, self.built
+        self._qpos, self._qvel, self._qacc = d.qpos, d.qvel, d.qacc
+        self._ctrl, self._sensordata = d.ctrl, d.sensordata
+        self._xpos, self._xmat, self._xipos = d.xpos, d.xmat, d.xipos
+        self._xfrc = d.xfrc_applied
+        self._qfrc_constraint = d.qfrc_constraint
+        self._warning_number = d.warning.number
+        self._xpos_base = d.xpos[b.base_body]
+        self._xmat_base = d.xmat[b.base_body]
+        self._zero3 = np.zeros(3)
+        self._wrench6 = np.zeros(6)
+        is_robot = np.zeros(m.ngeom, dtype=bool)
+        is_robot[list(b.geom_link)] = True
+        self._geom_is_robot = is_robot
+        self._geom_kind = [b.env_kind.get(g, "floor") for g in range(m.ngeom)]
+        self._geom_is_floor = np.array([k == "floor" for k in self._geom_kind], dtype=bool)
+        self._geom_is_event = ~(is_robot | self._geom_is_floor)  # tables, impactors
+        self._geom_name = [m.geom(g).name for g in range(m.ngeom)]
 
     # ------------------------------------------------------------------ setup
     def _initial_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -219,11 +255,14 @@ class Simulation:
         self.pushes: dict[int, ActivePush] = {}
         self._next_push_id = 0
         self._launched = [False] * len(self.config.impacts)
+        self._xfrc_dirty = False  # xfrc_applied holds the pushes of the last tick
         self.events: list[tuple[float, str, str]] = []
         self.fallen = False
         self.diverged = False
         self._tick = None
         self._truth = None
+        self._truth_events = None
+        self._tau_ext = None
         self._z0 = float(d.xpos[self.built.base_body][2])
         noise = self.config.noise
         self._noise = NoiseModel(dataclasses.replace(noise, seed=self.config.seed))
@@ -254,42 +293,50 @@ class Simulation:
             self._physics_tick(record=True)
 
     def _physics_tick(self, record: bool) -> None:
-        m, d, b = self.model, self.data, self.built
-        t = float(d.time)
-        if record and self.config.impacts:
+        m, d = self.model, self.data
+        t = d.time
+        if record and not all(self._launched):
             self._launch_impacts(t)
         mujoco.mj_step1(m, d)
-        R = d.xmat[b.base_body].reshape(3, 3).copy()
         if record:
-            q = self.bridge.q_pin(d.qpos)
-            v = self.bridge.v_pin(d.qpos, d.qvel, R)
+            R = self._xmat_base.reshape(3, 3).copy()
+            q = self.bridge.q_pin(self._qpos)
+            v = self.bridge.v_pin(self._qpos, self._qvel, R)
         tau = self.controller.torques(d, t)
-        d.ctrl[:] = tau
-        applied = self._apply_pushes(t) if self.pushes else ()
+        self._ctrl[:] = tau
+        if self.pushes:
+            applied = self._apply_pushes(t)
+        else:
+            applied = ()
+            if self._xfrc_dirty:  # the last push was removed: it must stop acting
+                self._xfrc[:] = 0.0
+                self._xfrc_dirty = False
         mujoco.mj_step2(m, d)
         if self._need_rne:  # the balance reads cfrc_ext, which only force sensors trigger
             mujoco.mj_rnePostConstraint(m, d)
         if record:
-            ft = d.sensordata[self._ft_idx].reshape(-1, 6)
+            ft = self._sensordata[self._ft_idx].reshape(-1, 6)
             self._tick = (t, q, v, tau, ft, R, applied)
             self._truth = None
+            self._truth_events = None
+            self._tau_ext = None
             self._noise_cache = None
-            self._check_fall(t)
+            if not self.fallen:
+                self._check_fall(t)
 
     def _check_fall(self, t: float) -> None:
-        d, b = self.data, self.built
         if self.fallen:
             return
-        bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.isfinite(d.qacc[0])
+        bad = self._warning_number[_BADQACC] > 0 or not math.isfinite(self._qacc[0])
         if bad:
             self.diverged = self.fallen = True
             self.events.append((t, "diverged", "MuJoCo reported a bad acceleration"))
             return
         if self.config.mode != "standing":
             return
-        z = float(d.xpos[b.base_body][2])
-        up = float(d.xmat[b.base_body][8])
-        if z < FALL_HEIGHT_RATIO * self._z0 or up < math.cos(math.radians(FALL_TILT_DEG)):
+        z = float(self._xpos_base[2])
+        up = float(self._xmat_base[8])
+        if z < FALL_HEIGHT_RATIO * self._z0 or up < _FALL_UP_MIN:
             self.fallen = True
             self.events.append((t, "fall", f"base height {z:.3f} m, tilt cos {up:.2f}"))
 
@@ -343,8 +390,8 @@ class Simulation:
         self.pushes.clear()
 
     def _apply_pushes(self, t: float):
-        d = self.data
-        d.xfrc_applied[:] = 0.0
+        xfrc, xmat, xpos, xipos = self._xfrc, self._xmat, self._xpos, self._xipos
+        xfrc[:] = 0.0
         applied = []
         done = []
         for pid, ap in self.pushes.items():
@@ -353,16 +400,17 @@ class Simulation:
                 done.append(pid)
             if s == 0.0:
                 continue
-            R = d.xmat[ap.body].reshape(3, 3)
-            p = d.xpos[ap.body] + R @ ap.point_link
+            body = ap.body
+            R = xmat[body].reshape(3, 3)
+            p = xpos[body] + R @ ap.point_link
             f = s * (R @ ap.force if ap.push.frame == "link" else ap.force)
-            d.xfrc_applied[ap.body, :3] += f
-            d.xfrc_applied[ap.body, 3:] += np.cross(p - d.xipos[ap.body], f)
-            applied.append((ap.push.link, p, f, ap.push.name or f"push{pid}", ap.body))
+            row = xfrc[body]
+            row[:3] += f
+            row[3:] += _cross(p - xipos[body], f)
+            applied.append((ap.push.link, p, f, ap.label, body))
         for pid in done:
             del self.pushes[pid]
-        if not applied:
-            d.xfrc_applied[:] = 0.0
+        self._xfrc_dirty = bool(applied)
         return tuple(applied)
 
     def _launch_impacts(self, t: float) -> None:
@@ -388,8 +436,6 @@ class Simulation:
         Args:
             noise: apply ``config.noise`` (False gives the clean values).
         """
-        from estimator.types import Measurement
-
         if self._tick is None:
             raise RuntimeError("call step() before measurement()")
         t, q, v, tau, ft, _, _ = self._tick
@@ -404,7 +450,7 @@ class Simulation:
                     nm.apply("ft", ft_out),
                 )
             q, v, tau, ft_out = self._noise_cache
-        return Measurement(
+        return self._Measurement(
             t=t,
             q=q.copy(),
             v=v.copy(),
@@ -412,106 +458,153 @@ class Simulation:
             ft=None if ft_out is None else ft_out.copy(),
         )
 
+    def applied_pushes(self) -> tuple:
+        """The pushes that acted during the last tick, as (link, point_world (3,) [m],
+        force_world (3,) [N], name, MuJoCo body id) tuples. The arrays are new every tick."""
+        return () if self._tick is None else self._tick[6]
+
     def true_tau_ext(self) -> np.ndarray:
         """(nv,) true generalized external force of the last tick, Pinocchio convention.
 
-        Cheaper than ``truth()`` (no contact list) in free-base modes.
+        Cheaper than ``truth()``: no contact list (in fixed mode the base rows come from the
+        base's equation of motion, which is what ``truth()`` reports too).
         """
-        if self._truth is not None:
-            return self._truth.tau_ext
-        if not self.built.free:
-            return self.truth().tau_ext
+        if self._tau_ext is not None:
+            return self._tau_ext
+        if self._tick is None:
+            raise RuntimeError("call step() before true_tau_ext()")
         m, d = self.model, self.data
         _, _, _, _, _, R, applied = self._tick
         f = self._qfrc_tmp
-        f[:] = d.qfrc_constraint
+        f[:] = self._qfrc_constraint
         for _, p, force, _, body in applied:
-            mujoco.mj_applyFT(m, d, force, np.zeros(3), p, body, f)
-        return self.bridge.force_pin(f, R)
+            mujoco.mj_applyFT(m, d, force, self._zero3, p, body, f)
+        tau_ext = self.bridge.force_pin(f, R)
+        if not self.built.free:
+            # the mount: whatever else the base needs (rows without actuation: M a + b = f_ext)
+            tau_ext[:6] = self._base_rows_rnea()
+        self._tau_ext = tau_ext
+        return tau_ext
 
-    def truth(self) -> GroundTruth:
-        """Every external contact of the last tick and the true generalized external force."""
+    def truth(self, floor: bool = True) -> GroundTruth:
+        """Every external contact of the last tick and the true generalized external force.
+
+        Args:
+            floor: include the floor contacts (False leaves them out of ``contacts``, which is
+                cheaper when only pushes, tables and impactors matter; ``tau_ext`` is the same).
+        """
         if self._truth is not None:
-            return self._truth
+            if floor:
+                return self._truth
+            if self._truth_events is None:
+                self._truth_events = dataclasses.replace(
+                    self._truth,
+                    contacts=tuple(c for c in self._truth.contacts if c.kind != "floor"),
+                )
+            return self._truth_events
+        if not floor and self._truth_events is not None:
+            return self._truth_events
         if self._tick is None:
             raise RuntimeError("call step() before truth()")
-        m, d, b = self.model, self.data, self.built
+        b = self.built
         t, _, _, _, _, R, applied = self._tick
-        contacts = []
-        wrench6 = np.zeros(6)
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = int(c.geom[0]), int(c.geom[1])
-            r1, r2 = g1 in b.geom_link, g2 in b.geom_link
-            if r1 == r2 or c.efc_address < 0:
-                continue
-            mujoco.mj_contactForce(m, d, i, wrench6)
-            frame = c.frame.reshape(3, 3)
-            f_on_2 = frame.T @ wrench6[:3]
-            m_on_2 = frame.T @ wrench6[3:]
-            robot_geom, other, sign = (g2, g1, 1.0) if r2 else (g1, g2, -1.0)
-            kind = b.env_kind.get(other, "floor")
-            src = m.geom(other).name
-            contacts.append(
-                TrueContact(
-                    link=b.geom_link[robot_geom],
-                    point_world=np.array(c.pos),
-                    wrench_world=sign * np.r_[f_on_2, m_on_2],
-                    kind=kind,
-                    source=src,
-                )
-            )
+        # fixed mode: the mount balances every contact, the floor's included
+        with_floor = floor or not b.free
+        contacts = self._env_contacts(with_floor)
         for link, p, force, name, _ in applied:
             contacts.append(
                 TrueContact(
                     link=link,
-                    point_world=np.array(p),
-                    wrench_world=np.r_[force, 0.0, 0.0, 0.0],
+                    point_world=p.copy(),
+                    wrench_world=np.concatenate((force, self._zero3)),
                     kind="push",
                     source=name,
                 )
             )
-        if b.free:
-            tau_ext = self.true_tau_ext()
-        else:
-            f = self._qfrc_tmp
-            f[:] = d.qfrc_constraint
-            for _, p, force, _, body in applied:
-                mujoco.mj_applyFT(m, d, force, np.zeros(3), p, body, f)
-            tau_ext = self.bridge.force_pin(f, R)
-            pb = d.xpos[b.base_body].copy()
+        tau_ext = self.true_tau_ext()
+        if not b.free:
+            pb = self._xpos_base.copy()
+            base_local = np.zeros(6)  # the contacts' wrench on the base, base axes
             for c in contacts:
                 F, M = c.wrench_world[:3], c.wrench_world[3:]
-                tau_ext[:3] += R.T @ F
-                tau_ext[3:6] += R.T @ (np.cross(c.point_world - pb, F) + M)
-            # the mount: whatever else the base needs (rows without actuation: M a + b = f_ext)
-            base_total = self._base_rows_rnea()
-            mount_local = base_total - tau_ext[:6]
-            tau_ext[:6] = base_total
+                base_local[:3] += R.T @ F
+                base_local[3:6] += R.T @ (_cross(c.point_world - pb, F) + M)
+            mount_local = tau_ext[:6] - base_local
             contacts.append(
                 TrueContact(
                     link=self.robot.base_link,
                     point_world=pb,
-                    wrench_world=np.r_[R @ mount_local[:3], R @ mount_local[3:]],
+                    wrench_world=np.concatenate((R @ mount_local[:3], R @ mount_local[3:])),
                     kind="mount",
                     source="mount",
                 )
             )
-        self._truth = GroundTruth(t=t, contacts=tuple(contacts), tau_ext=tau_ext)
-        return self._truth
+        truth = GroundTruth(t=t, contacts=tuple(contacts), tau_ext=tau_ext)
+        if with_floor:
+            self._truth = truth
+            return self.truth(floor) if not floor else truth
+        self._truth_events = truth
+        return truth
+
+    def _env_contacts(self, floor: bool) -> list[TrueContact]:
+        """The robot's contacts with the environment in the last tick (MuJoCo contact forces)."""
+        m, d = self.model, self.data
+        out: list[TrueContact] = []
+        if d.ncon == 0:
+            return out
+        con = d.contact
+        geom = con.geom
+        if not floor and not self._geom_is_event[geom].any():
+            return out  # only robot-floor (and robot-robot) contacts this tick
+        robot = self._geom_is_robot[geom]
+        keep = (robot[:, 0] != robot[:, 1]) & (con.efc_address >= 0)
+        if not floor:
+            other = np.where(robot[:, 1], geom[:, 0], geom[:, 1])
+            keep &= ~self._geom_is_floor[other]
+        idx = np.flatnonzero(keep)
+        if idx.size == 0:
+            return out
+        k = idx.size
+        wrench = np.empty((k, 6))
+        for j, i in enumerate(idx.tolist()):
+            mujoco.mj_contactForce(m, d, i, wrench[j])  # contact frame: normal, t1, t2
+        # rotate to world (frame rows are the contact axes): the same operations as
+        # frame.T @ w per contact, batched
+        frame_t = con.frame[idx].reshape(k, 3, 3).transpose(0, 2, 1)
+        wrench[:, :3] = np.matmul(frame_t, wrench[:, :3, None])[..., 0]
+        wrench[:, 3:] = np.matmul(frame_t, wrench[:, 3:, None])[..., 0]
+        on_robot2 = robot[idx, 1]
+        wrench[~on_robot2] *= -1.0  # the force acts from geom1 on geom2: flip for geom1
+        points = con.pos[idx]
+        geom_link, kind, name = self.built.geom_link, self._geom_kind, self._geom_name
+        for j, ((g1, g2), r2) in enumerate(
+            zip(geom[idx].tolist(), on_robot2.tolist(), strict=True)
+        ):
+            robot_geom, other = (g2, g1) if r2 else (g1, g2)
+            out.append(
+                TrueContact(
+                    link=geom_link[robot_geom],
+                    point_world=points[j],
+                    wrench_world=wrench[j],
+                    kind=kind[other],
+                    source=name[other],
+                )
+            )
+        return out
 
     def _base_rows_rnea(self) -> np.ndarray:
         """(6,) base rows of M(q) a + b(q, v) of the last tick (fixed mode: v, a of the base 0)."""
         import pinocchio as pin
 
         _, q, v, _, _, _, _ = self._tick
-        a = np.zeros(self.robot.nv)
-        a[6:] = self.data.qacc[self.built.dadr]
         if not hasattr(self, "_pin_data"):
             self._pin_model = pin.Model(self.robot.model)
             if self.config.mode == "floating":
                 self._pin_model.gravity = pin.Motion.Zero()
             self._pin_data = self._pin_model.createData()
+            self._pin_acc = np.zeros(self.robot.nv)
+        a = self._pin_acc
+        a[6:] = self._qacc[self.built.dadr]
         return pin.rnea(self._pin_model, self._pin_data, q, v, a)[:6].copy()
 
     # ------------------------------------------------------------------ geometry queries

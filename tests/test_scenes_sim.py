@@ -69,6 +69,21 @@ def test_update_push_keeps_the_id_and_changes_the_force():
         sim.update_push(pid, force_world=(1, 0, 0))
 
 
+@pytest.mark.parametrize("stop", ["remove", "clear"])
+def test_a_removed_push_stops_acting_at_once(stop):
+    sim = Simulation(SimConfig(robot="talos", mode="floating", sensors="none"))
+    pid = sim.add_push(
+        Push(link="base_link", point_link=(0, 0, 0), force_world=(5, 0, 0), profile="hold")
+    )
+    sim.step(3)
+    assert np.abs(sim.data.xfrc_applied).max() > 0
+    sim.remove_push(pid) if stop == "remove" else sim.clear_pushes()
+    sim.step()
+    assert np.abs(sim.data.xfrc_applied).max() == 0
+    assert sim.applied_pushes() == ()
+    np.testing.assert_allclose(sim.true_tau_ext(), 0.0, atol=1e-12)
+
+
 def test_noise_is_seeded_split_by_channel_and_delayed():
     noise = NoiseConfig(
         v=ChannelNoise(std=1e-3),

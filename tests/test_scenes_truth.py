@@ -52,6 +52,38 @@ def test_tau_ext_equals_sum_of_jt_f_over_contacts(mode):
     assert want <= kinds
 
 
+@pytest.mark.parametrize("mode", ["standing", "fixed"])
+def test_truth_without_floor_is_the_full_truth_minus_floor_contacts(mode):
+    sim = Simulation(
+        SimConfig(
+            robot="talos",
+            mode=mode,
+            sensors="distal",
+            settle=0.1,
+            tables=(Table(center_xy=(0.15, 0.46), size=(0.3, 0.16, 0.05), press=0.004),),
+        )
+    )
+    sim.add_push(Push(link="torso_2_link", point_link=(0.1, 0.0, 0.1), force_world=(0, 40, 10)))
+    seen = set()
+    for k in range(30):
+        sim.step()
+        # either order of the two calls gives the same answers
+        first = sim.truth(floor=False) if k % 2 else sim.truth()
+        events, full = sim.truth(floor=False), sim.truth()
+        assert first in (events, full)
+        np.testing.assert_array_equal(events.tau_ext, full.tau_ext)
+        np.testing.assert_array_equal(sim.true_tau_ext(), full.tau_ext)
+        kept = [c for c in full.contacts if c.kind != "floor"]
+        assert [(c.link, c.kind, c.source) for c in events.contacts] == [
+            (c.link, c.kind, c.source) for c in kept
+        ]
+        for a, b in zip(events.contacts, kept, strict=True):
+            np.testing.assert_array_equal(a.point_world, b.point_world)
+            np.testing.assert_array_equal(a.wrench_world, b.wrench_world)
+        seen |= {c.kind for c in full.contacts}
+    assert {"push", "table"} <= seen
+
+
 def test_floor_carries_the_weight_while_standing():
     sim = Simulation(SimConfig(robot="talos", sensors="none", settle=0.3))
     sim.step(200)

@@ -1,0 +1,226 @@
+"""Where a headless scenario run spends its time: CPU microseconds per tick for each part.
+
+    python -m scenes bench [FILE.toml ...] [--all] [--duration S] [--json OUT]
+
+Each scenario runs twice through ``run_scenario``: once plain, for the real-time factor (simulated
+time over the CPU time of the loop, and over its wall time), and once with every part of the
+tick wrapped in a CPU timer (``time.process_time``), for the breakdown. A part's figure is its
+exclusive time (its timed children subtracted): "mj_step" is mj_step1 + mj_step2 (+
+mj_rnePostConstraint), "sim_step" the rest of ``Simulation.step`` (state copies, fall check),
+"bridge" the measurement (state maps, noise, copies), "truth" the true external forces and
+contacts, "runner" the scoring and trace recording, "loop" what is left of the loop (push
+scheduling, calls). The timers' own cost, calibrated on a no-op, is taken out of each part, so
+the instrumented "sum" should come close to the plain run. The figures are for this machine
+and its load at the time; compare parts within one run, never assert on them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import defaultdict
+
+from . import runner as runner_mod
+from . import simulation as simulation_mod
+from .controller import StandingController
+from .scenario import load_scenario, shipped_scenarios
+
+PARTS = (
+    "mj_step",
+    "controller",
+    "pushes",
+    "bridge",
+    "truth",
+    "estimator",
+    "sim_step",
+    "runner",
+    "loop",
+)
+DEFAULT_SCENARIOS = ("standing_still", "push_torso", "noisy_push", "table_torso", "fixed_arm_push")
+
+
+class _Profiler:
+    """Exclusive CPU time per part, over wrapped callables (active once the loop starts).
+
+    ``calls[part]`` counts the timed calls of a part and ``nested[part]`` the timed calls made
+    from inside it (their timers' cost lands in ``part``); "" stands for the untimed loop.
+    """
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self.nested: dict[str, int] = defaultdict(int)
+        self.stack: list[list] = []
+        self.active = False
+
+    def wrap(self, part: str, fn, *, starts: bool = False):
+        clock = time.process_time
+        stack = self.stack
+
+        def timed(*args, **kwargs):
+            if starts:
+                self.active = True
+            if not self.active:
+                return fn(*args, **kwargs)
+            frame = [part, 0.0]
+            stack.append(frame)
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                elapsed = clock() - t0
+                stack.pop()
+                self.totals[part] += elapsed - frame[1]
+                self.calls[part] += 1
+                if stack:
+                    stack[-1][1] += elapsed
+                    self.nested[stack[-1][0]] += 1
+                else:
+                    self.nested[""] += 1
+
+        return timed
+
+
+def timer_overhead_us(n: int = 20000) -> tuple[float, float]:
+    """CPU cost of the timers [us]: (inside, outside) per wrapped call.
+
+    "inside" is what a wrapped no-op reports as its own time; "outside" is what a wrapped call
+    adds to its caller's time beyond a plain call.
+    """
+    clock = time.process_time
+
+    def noop():
+        return None
+
+    def loop_plain():
+        for _ in range(n):
+            noop()
+
+    t0 = clock()
+    loop_plain()
+    plain = clock() - t0
+    prof = _Profiler()
+    prof.active = True
+    child = prof.wrap("child", noop)
+
+    def loop_timed():
+        for _ in range(n):
+            child()
+
+    prof.wrap("parent", loop_timed)()
+    inside = prof.totals["child"] / n
+    outside = max(0.0, prof.totals["parent"] - plain) / n
+    return inside * 1e6, outside * 1e6
+
+
+class _MujocoProxy:
+    """Stands in for the ``mujoco`` module inside ``scenes.simulation``: times the step calls."""
+
+    STEP_CALLS = ("mj_step1", "mj_step2", "mj_rnePostConstraint")
+
+    def __init__(self, module, prof: _Profiler) -> None:
+        self._module = module
+        for name in self.STEP_CALLS:
+            setattr(self, name, prof.wrap("mj_step", getattr(module, name)))
+
+    def __getattr__(self, name):
+        return getattr(self._module, name)
+
+
+@contextlib.contextmanager
+def _instrumented(prof: _Profiler):
+    """Wrap the parts of a tick in timers for the duration of the block."""
+    from estimator import Estimator
+
+    from .bridge import Bridge
+
+    S = simulation_mod.Simulation
+    patches = [
+        (S, "step", "sim_step", {"starts": True}),
+        (S, "_apply_pushes", "pushes", {}),
+        (S, "_launch_impacts", "pushes", {}),
+        (S, "add_push", "pushes", {}),
+        (S, "measurement", "bridge", {}),
+        (S, "true_tau_ext", "truth", {}),
+        (S, "truth", "truth", {}),
+        (Bridge, "q_pin", "bridge", {}),
+        (Bridge, "v_pin", "bridge", {}),
+        (Bridge, "force_pin", "truth", {}),
+        (StandingController, "torques", "controller", {}),
+        (Estimator, "step", "estimator", {}),
+        (runner_mod._Scorer, "tick", "runner", {}),
+        (runner_mod._TraceBuffer, "add", "runner", {}),
+    ]
+    saved = []
+    try:
+        for owner, attr, part, kw in patches:
+            orig = owner.__dict__[attr]
+            saved.append((owner, attr, orig))
+            setattr(owner, attr, prof.wrap(part, orig, **kw))
+        saved.append((runner_mod, "_make_push", runner_mod._make_push))
+        runner_mod._make_push = prof.wrap("pushes", runner_mod._make_push)
+        saved.append((simulation_mod, "mujoco", simulation_mod.mujoco))
+        simulation_mod.mujoco = _MujocoProxy(simulation_mod.mujoco, prof)
+        yield
+    finally:
+        for owner, attr, orig in reversed(saved):
+            setattr(owner, attr, orig)
+
+
+def bench_scenario(path, duration: float | None = None, overhead=None) -> dict:
+    """Plain and instrumented run of one scenario; per-part microseconds per tick.
+
+    The timers' own cost (``overhead`` = ``timer_overhead_us()``) is taken out of each part.
+    """
+    inside, outside = timer_overhead_us() if overhead is None else overhead
+    sc = load_scenario(path, duration=duration)
+    plain = runner_mod.run_scenario(sc)
+    prof = _Profiler()
+    with _instrumented(prof):
+        timed = runner_mod.run_scenario(sc)
+    ticks = max(1, round(timed["sim_time_s"] / sc.sim.dt))
+    us = {}
+    for p in PARTS:
+        if p != "loop":
+            raw = 1e6 * prof.totals.get(p, 0.0)
+            us[p] = max(0.0, raw - inside * prof.calls[p] - outside * prof.nested[p]) / ticks
+    n_calls = sum(prof.calls.values())
+    total_us = max(0.0, 1e6 * timed["cpu_time_s"] - (inside + outside) * n_calls) / ticks
+    us["loop"] = max(0.0, total_us - sum(us.values()))
+    return {
+        "scenario": sc.name,
+        "ticks": ticks,
+        "us_per_tick": us,
+        "instrumented_us_per_tick": total_us,
+        "plain_us_per_tick": 1e6 * plain["cpu_time_s"] / ticks,
+        "rtf_cpu": plain["sim_time_s"] / plain["cpu_time_s"] if plain["cpu_time_s"] else 0.0,
+        "rtf_wall": plain["rtf"],
+        "timed_calls_per_tick": n_calls / ticks,
+        "passed": bool(plain["passed"] and timed["passed"]),
+    }
+
+
+def resolve(names) -> list[str]:
+    """Scenario paths for shipped names or files."""
+    shipped = {p.stem: str(p) for p in shipped_scenarios()}
+    return [shipped.get(n, n) for n in names]
+
+
+def format_table(rows: list[dict], overhead: tuple[float, float]) -> str:
+    head = f"{'scenario':<18}" + "".join(f"{p:>11}" for p in PARTS)
+    head += f"{'sum':>8}{'plain':>8}{'rtf cpu':>9}{'rtf wall':>9}"
+    lines = ["CPU microseconds per tick (exclusive time per part, timer cost taken out)", head]
+    for r in rows:
+        us = r["us_per_tick"]
+        line = f"{r['scenario']:<18}" + "".join(f"{us[p]:>11.1f}" for p in PARTS)
+        line += f"{r['instrumented_us_per_tick']:>8.0f}{r['plain_us_per_tick']:>8.0f}"
+        line += f"{r['rtf_cpu']:>9.2f}{r['rtf_wall']:>9.2f}"
+        if not r["passed"]:
+            line += "  (scenario FAILED)"
+        lines.append(line)
+    lines.append(
+        f"timers: {overhead[0]:.2f} us inside + {overhead[1]:.2f} us outside per wrapped call, "
+        "taken out of 'sum'; 'plain' is the uninstrumented run; rtf cpu = simulated time / CPU "
+        "time of the plain run's loop, rtf wall = the runner's figure"
+    )
+    return "\n".join(lines)
