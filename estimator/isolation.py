@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import compress
 
 import numpy as np
 import pinocchio as pin
@@ -58,6 +59,7 @@ class Isolator:
         self.model = robot.model
         self.data = robot.model.createData()
         self._jac_cache: dict[int, np.ndarray] = {}
+        self._poses: list | None = None
         model = self.model
         nj = robot.nj
         thr = np.broadcast_to(np.asarray(config.joint_threshold, dtype=float), (nj,))
@@ -98,12 +100,14 @@ class Isolator:
             self._piece_placement.append((rot.copy(), pos.copy()))
             if p.kind in ("mesh", "box"):
                 normals = p.normals_piece @ rot.T
-                self._piece_halfspaces.append((normals, p.offsets_piece + normals @ pos))
+                offsets = p.offsets_piece + normals @ pos
+                self._piece_halfspaces.append((normals, offsets, offsets + _FEASIBLE))
             else:
                 self._piece_halfspaces.append(None)
             cx, cy, cz = pos.tolist()
             self._piece_sphere.append((cx, cy, cz, _bounding_radius(p) ** 2))
         self._entry_face: dict[int, int] = {}
+        self._sensor_by_name = {sn.name: sn for sn in robot.sensors}
         self.body_pieces: dict[int, list[int]] = {}
         for i, p in enumerate(self.pieces):
             self.body_pieces.setdefault(p.joint_id, []).append(i)
@@ -154,6 +158,13 @@ class Isolator:
         """Joint placements and Jacobians at q (call before the queries below)."""
         pin.computeJointJacobians(self.model, self.data, q)
         self._jac_cache = {}
+        self._poses = None
+
+    def poses(self) -> list:
+        """World placements (``pin.SE3``) of every joint at the current configuration."""
+        if self._poses is None:
+            self._poses = self.data.oMi.tolist()
+        return self._poses
 
     def joint_poses(self, joints) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (n, 3, 3) and positions (n, 3) of the given joint frames."""
@@ -179,8 +190,7 @@ class Isolator:
         for joint, w in children:
             internal[idx] -= (w @ self.jacobian_world(joint)).take(idx)
         over = (np.abs(internal.take(idx)) > self.row_threshold.take(idx)).tolist()
-        active = {j for j, on in zip(joints, over, strict=True) if on}
-        return internal, active
+        return internal, set(compress(joints, over))
 
     def segment_consistent(self, sensor_name, body_joint, w_seg_origin, tau_ext, children):
         """Whether one contact on ``body_joint`` explains the joint torques inside the segment."""
@@ -195,11 +205,13 @@ class Isolator:
         return bool((err <= self.row_threshold.take(idx)).all())
 
     def jacobian_world(self, joint: int) -> np.ndarray:
-        """(6, nv) Jacobian of the body's spatial velocity at the world origin (read-only)."""
+        """(6, nv) Jacobian of the body's spatial velocity at the world origin.
+
+        Cached until the next ``update_kinematics``: callers must not modify it.
+        """
         jac = self._jac_cache.get(joint)
         if jac is None:
             jac = pin.getJointJacobian(self.model, self.data, joint, pin.ReferenceFrame.WORLD)
-            jac.flags.writeable = False
             self._jac_cache[joint] = jac
         return jac
 
@@ -243,16 +255,16 @@ class Isolator:
     def intersect_all(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple[float, int]]:
         """Every (entry lambda, piece) of the line over the given pieces, nearest first."""
         out = []
-        oMi = self.data.oMi
+        oMi = self.poses()
         frames: dict[int, tuple] = {}
+        x1 = x0 + d
         for i in piece_ids:
             j = self.piece_joint[i]
             frame = frames.get(j)
             if frame is None:
                 mj = oMi[j]
-                rot = mj.rotation
-                xj = (x0 - mj.translation) @ rot  # the line in the joint frame
-                dj = d @ rot
+                xj = mj.actInv(x0)  # the line in the joint frame
+                dj = mj.actInv(x1) - xj
                 frame = frames[j] = (xj, dj, *xj.tolist(), *dj.tolist())
             xj, dj, x, y, z, u, v, w = frame
             cx, cy, cz, r2 = self._piece_sphere[i]
@@ -280,7 +292,7 @@ class Isolator:
         polytope a feasible point on an entering face is the largest entering lambda), which
         needs one product with the face normals instead of the full interval computation.
         """
-        normals, offsets = halfspaces
+        normals, offsets, offsets_slack = halfspaces
         k = self._entry_face.get(i)
         if k is not None:
             nk = normals[k]
@@ -288,7 +300,7 @@ class Isolator:
             if dk < -_PARALLEL:
                 lam = float(offsets[k] - nk @ origin) / dk
                 point = origin + lam * direction
-                if (normals @ point <= offsets + _FEASIBLE).all():
+                if (normals @ point <= offsets_slack).all():
                     return lam
         denom = normals @ direction
         num = offsets - normals @ origin
@@ -766,7 +778,7 @@ class Isolator:
         if known is not None:
             # a known end effector: the wrench about its contact point, no isolation needed
             jid, point_joint = self.known_points[known.link]
-            p = self.data.oMi[jid].act(point_joint)
+            p = self.poses()[jid].act(point_joint)
             return ContactEstimate(
                 link=known.link,
                 point_world=p,
@@ -777,7 +789,7 @@ class Isolator:
                 segment=sensor_name,
                 body_joint=known.joint,
             )
-        sensor = self.robot.sensor(sensor_name)
+        sensor = self._sensor_by_name[sensor_name]
         w0 = wrench_origin
         allowed = self.segment_links[sensor_name]
         point = None

@@ -61,10 +61,10 @@ class _Analyser:
         self.top = np.array([s.index for s in robot.top_sensors], dtype=int)
         self.root_links = {link for link, seg in robot.link_segment.items() if seg == "root"}
         self.nj = robot.nj
-        # sensor origins in their joint frames, homogeneous (S, 4, 1)
-        self._offsets_h = np.ones((len(robot.sensors), 4, 1))
+        # sensor origins in their joint frames (S, 3, 1)
+        self._offsets = np.zeros((len(robot.sensors), 3, 1))
         for s in robot.sensors:
-            self._offsets_h[s.index, :3, 0] = s.placement_joint.translation
+            self._offsets[s.index, :, 0] = s.placement_joint.translation
         self.sensed_segments = frozenset(s.name for s in robot.sensors)
         n_s = len(robot.sensors)
         self.seg_force_threshold = np.full(n_s, config.sensor_force_threshold)
@@ -76,8 +76,13 @@ class _Analyser:
         index = {s.name: s.index for s in robot.sensors}
         self.children = [[index[c] for c in s.children] for s in robot.sensors]
         self.n_sensors = len(robot.sensors)
-        self._norm_starts = np.array([0, 3])
-        self.row_chain = self.chain_index[self.iso.row_joint]
+        self.known_sensor = [s.name in self.iso.known_segments for s in robot.sensors]
+        self.row_chain_matrix = np.zeros(
+            (len(self.iso.row_joint), len(self.chain_names)), dtype=int
+        )
+        self.row_chain_matrix[
+            np.arange(len(self.iso.row_joint)), self.chain_index[self.iso.row_joint]
+        ] = 1
         self.top_masks = np.array(
             [self.iso.support_mask(self.sensor_joints[i]) for i in self.top], dtype=float
         ).T.reshape(robot.nv, -1)
@@ -95,7 +100,6 @@ class _Analyser:
         iso.update_kinematics(q)
         contacts = []
         tau_res = tau_ext
-        sensed: set[str] = set()
         seg_rd, seg_amb, seg_msgs = 0, False, []
         seg_local = norms = on_all = None
         use_ft = self.use_ft and (ft is not None or cfg.method == "ft")
@@ -106,35 +110,40 @@ class _Analyser:
                     f"{[s.name for s in robot.sensors]}"
                 )
             f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft, rnea_data)
-            oMi = iso.data.oMi.tolist()
-            h = np.array([oMi[j].homogeneous for j in self.sensor_joints])
+            oMi = iso.poses()
+            # force maps joint frame -> world axes, moment about the world origin (S, 6, 6):
+            # [[R, 0], [skew(p) R, R]]
+            x_world = np.array([oMi[j].toDualActionMatrix() for j in self.sensor_joints])
             n_s = self.n_sensors
-            # force and moment about the joint origin, turned into world axes
-            w_d = (f_d_joint.reshape(n_s, 2, 3) @ h[:, :3, :3].transpose(0, 2, 1)).reshape(n_s, 6)
-            w_d[:, 3:] += _cross_rows(h[:, :3, 3], w_d[:, :3])  # moment about the world origin
-            origins = (h @ self._offsets_h)[:, :3, 0]  # sensor origins, world [m]
+            w_d = (x_world @ f_d_joint[..., None]).reshape(n_s, 6)  # world origin
+            rot = x_world[:, :3, :3]
+            # sensor origins p + R offset, with skew(p) = (skew(p) R) R^T
+            skew_p = (x_world[:, 3:, :3] @ rot.transpose(0, 2, 1)).reshape(n_s, 9)
+            origins = skew_p.take(_VEE, 1) + (rot @ self._offsets).reshape(n_s, 3)
             # the observer-matched copy must not carry the extra smoothing lag
             w_d_lag = w_d if lag is None else lag(w_d)
             if smooth is not None:
                 w_d = smooth(w_d)
             seg_matrix = self.comp.segment_matrix
             w_seg = seg_matrix @ w_d  # world origin
-            w_seg_lag = seg_matrix @ w_d_lag
             tau_res = tau_ext - ((iso.data.J.T @ w_d_lag.take(self.top, 0).T) * self.top_masks).sum(
                 1
             )
             seg_local = w_seg.copy()
             seg_local[:, 3:] -= _cross_rows(origins, w_seg[:, :3])  # moment about the sensor
-            norms = np.sqrt(np.add.reduceat(seg_local * seg_local, self._norm_starts, axis=1))
+            pairs = seg_local.reshape(n_s, 2, 3)
+            norms = np.sqrt(np.einsum("sij,sij->si", pairs, pairs))  # |force|, |moment|
             on_all = (norms[:, 0] > self.seg_force_threshold) | (
                 norms[:, 1] > self.seg_moment_threshold
             )
+            w_seg_lag = None
             for i in on_all.nonzero()[0].tolist():
                 s = robot.sensors[i]
-                sensed.add(s.name)
-                if s.name in iso.known_segments:
+                if self.known_sensor[i]:
                     contacts.append(iso.ft_segment_contact(s.name, w_seg[i]))
                     continue
+                if w_seg_lag is None:
+                    w_seg_lag = seg_matrix @ w_d_lag
                 children = [(robot.sensors[c].joint_id, w_d_lag[c]) for c in self.children[i]]
                 if cfg.method == "ft":
                     # the paper's F/T path: one contact per segment; the joint torques inside
@@ -216,8 +225,7 @@ class _Analyser:
             if not c.isolated and c.segment != "root" and c.kind == "unisolated":
                 notes.append(f"segment {c.segment}: the line of action meets no surface")
         joint_active = over[6:]
-        on = np.zeros(len(self.chain_names), dtype=bool)
-        on[self.row_chain[joint_active]] = True
+        on = (joint_active @ self.row_chain_matrix) > 0
         for c in contacts:
             on[self.chain_index[c.body_joint]] = True
         return Estimate(
@@ -246,6 +254,7 @@ def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ((a @ _SKEW_OF).reshape(-1, 3, 3) @ b[..., None]).reshape(-1, 3)
 
 
+_VEE = np.array([7, 2, 3])  # (x, y, z) of a flattened cross-product matrix
 # a @ _SKEW_OF, reshaped (3, 3), is the cross-product matrix of a
 _SKEW_OF = np.zeros((3, 9))
 for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
