@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 import pinocchio as pin
@@ -42,6 +43,10 @@ def _check_config(robot: RobotModel, config: EstimatorConfig) -> None:
     ]
     if not all(np.isfinite(x) and x >= 0 for x in values):
         raise EstimatorError("detection thresholds must be finite and non-negative")
+    if not (isinstance(config.ft_delay, (int, np.integer)) and 0 <= config.ft_delay <= 1000):
+        raise EstimatorError(
+            f"ft_delay must be a whole number of samples in [0, 1000], got {config.ft_delay!r}"
+        )
     for link in config.known_contacts:
         if not robot.has_link(link):
             raise unknown_name("link in known_contacts", link, robot.link_names)
@@ -390,6 +395,7 @@ class Estimator:
         self._views = tuple(tuple(np.split(b, cuts)) for b in self._buffers)
         self._current = 0
         self._ones = np.ones(n_buf)
+        self._held = deque() if self.config.ft_delay > 0 else None
         self.noise = (
             NoiseTracker(self._analyser, self.config) if self.config.adaptive_thresholds else None
         )
@@ -401,6 +407,8 @@ class Estimator:
         self._lag_state = None
         self._lag_prev = None
         self._smooth_state = None
+        if self._held is not None:
+            self._held.clear()
         if self.noise is not None:
             self.noise = NoiseTracker(self._analyser, self.config)
 
@@ -441,6 +449,12 @@ class Estimator:
         tau_in = _as_vector("tau", m.tau, robot.nj)
         ft_in = _as_ft(robot, m.ft)
         t = float(m.t)
+        if self._held is not None:
+            # F/T readings lag: pair them with the joint samples of the same instant
+            self._held.append((t, q_in.copy(), v_in.copy(), tau_in.copy()))
+            if len(self._held) <= self.config.ft_delay:
+                return Estimate(t=t, valid=False, message="waiting for the delayed F/T readings")
+            t, q_in, v_in, tau_in = self._held.popleft()
         # the sample is copied into one of two buffers: the observer keeps the previous
         # sample's arrays without copying, and the other buffer holds them until the next one
         buf = self._buffers[self._current]

@@ -77,6 +77,9 @@ class EstimatorConfig:
         wrench_filter_time: streaming only: time constant of a first-order low-pass on the
             compensated F/T wrenches [s] (0 = off). Trades a lag of about this much for less
             noise from the F/T readings and the differentiated velocities.
+        ft_delay: streaming only: samples by which the F/T readings lag the joint and base
+            measurements (a sensor bus delay). The estimator holds q, v and tau back by as
+            many samples, so both describe the same instant; estimates come that much later.
         rank_tolerance: singular values of a stacked contact Jacobian below this fraction of
             the largest count as zero (a near-singular hypothesis would amplify noise into huge
             opposite wrenches); it sets the rank in RD = 6 Nc - rank(J).
@@ -101,6 +104,7 @@ class EstimatorConfig:
     threshold_warmup: float = 0.3
     rank_tolerance: float = 1e-3
     wrench_filter_time: float = 0.0
+    ft_delay: int = 0
 
     @classmethod
     def noisy_sensors(cls, **overrides) -> EstimatorConfig:

@@ -5,6 +5,7 @@ import pytest
 from estimator import (
     Estimator,
     EstimatorConfig,
+    EstimatorError,
     LoadCompensator,
     Measurement,
     StaticIsolator,
@@ -220,3 +221,53 @@ def test_two_contacts_in_one_sensor_segment_are_separated_by_auto_and_flagged_by
         else:
             assert est.ambiguous
     assert separated >= 1
+
+
+def test_delayed_ft_readings_are_paired_with_the_joint_samples_of_their_instant(talos_paper):
+    robot = talos_paper
+    traj, jid, p_local, f_world, onset = _pushed_floating_trajectory(robot, 40)
+    comp = LoadCompensator(robot, gravity=(0, 0, 0))
+    data = robot.model.createData()
+    readings = []
+    for k in range(len(traj.t)):
+        q = traj.q[k]
+        pin.forwardKinematics(robot.model, data, q)
+        ext = np.zeros((len(robot.sensors), 6))
+        if k >= onset:
+            m = data.oMi[jid]
+            f_local = m.rotation.T @ f_world
+            w = pin.Force(np.r_[f_local, np.cross(p_local, f_local)])
+            for s in robot.sensors:
+                if jid in s.joints:
+                    ext[s.index] = data.oMi[s.joint_id].actInv(m.act(w)).vector
+        readings.append(comp.readings_from_external(q, traj.v[k], traj.a[k], ext))
+    cfg = EstimatorConfig(method="auto", gravity=(0, 0, 0))
+    aligned = Estimator(robot, cfg)
+    delayed = Estimator(robot, EstimatorConfig(method="auto", gravity=(0, 0, 0), ft_delay=2))
+    naive = Estimator(robot, cfg)
+    late = []
+    for k in range(len(traj.t)):
+        joint = dict(t=traj.t[k], q=traj.q[k], v=traj.v[k], tau=traj.tau[k])
+        ref = aligned.step(Measurement(**joint, ft=readings[k]))
+        lagging_ft = readings[max(k - 2, 0)]  # the bus delivers F/T two samples late
+        got = delayed.step(Measurement(**joint, ft=lagging_ft))
+        bad = naive.step(Measurement(**joint, ft=lagging_ft))
+        late.append(ref)
+        assert got.valid == (k >= 3)
+        if got.valid:
+            want = late[k - 2]
+            assert got.t == want.t
+            assert [c.link for c in got.contacts] == [c.link for c in want.contacts]
+            for a, b in zip(got.contacts, want.contacts, strict=True):
+                assert np.allclose(a.point_world, b.point_world, atol=1e-9)
+                assert np.allclose(a.wrench_world, b.wrench_world, atol=1e-7)
+        if k == onset + 2:
+            # unaligned, the readings belong to another instant: the wrenches come out wrong
+            assert np.abs(bad.segment_wrench_world - ref.segment_wrench_world).max() > 1.0
+
+
+def test_ft_delay_must_be_a_whole_number_of_samples(talos_paper):
+    with pytest.raises(EstimatorError, match="ft_delay"):
+        Estimator(talos_paper, EstimatorConfig(ft_delay=-1))
+    with pytest.raises(EstimatorError, match="ft_delay"):
+        Estimator(talos_paper, EstimatorConfig(ft_delay=1.5))
