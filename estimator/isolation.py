@@ -106,7 +106,7 @@ class Isolator:
                 self._piece_halfspaces.append(None)
             cx, cy, cz = pos.tolist()
             self._piece_sphere.append((cx, cy, cz, _bounding_radius(p) ** 2))
-        self._entry_face: dict[int, int] = {}
+        self._entry_face: dict[int, tuple[int, int]] = {}
         self._sensor_by_name = {sn.name: sn for sn in robot.sensors}
         self.body_pieces: dict[int, list[int]] = {}
         for i, p in enumerate(self.pieces):
@@ -287,21 +287,31 @@ class Isolator:
     def _entry_halfspaces(self, i: int, halfspaces, origin, direction) -> float | None:
         """Entry lambda of the line into a polytope piece (joint frame), or None.
 
-        The face the line entered through last time is tried first: if the line still enters
-        through it and the entry point satisfies every half-space, it is the entry (for a convex
-        polytope a feasible point on an entering face is the largest entering lambda), which
-        needs one product with the face normals instead of the full interval computation.
+        The faces that decided the last answer for this piece are tried first (the line moves
+        little from one sample to the next):
+        - a hit entered through face k: if the line still enters through k and that entry
+          point satisfies every half-space, it is the entry (for a convex polytope a feasible
+          point on an entering face has the largest entering lambda);
+        - a miss had entering face a beyond leaving face b: if still lambda_a > lambda_b, the
+          line misses (the entry is at least lambda_a, the exit at most lambda_b).
+        Either check costs a row or two instead of the full interval over all faces.
         """
         normals, offsets, offsets_slack = halfspaces
-        k = self._entry_face.get(i)
-        if k is not None:
-            nk = normals[k]
-            dk = float(nk @ direction)
-            if dk < -_PARALLEL:
-                lam = float(offsets[k] - nk @ origin) / dk
-                point = origin + lam * direction
-                if (normals @ point <= offsets_slack).all():
-                    return lam
+        memo = self._entry_face.get(i)
+        if memo is not None:
+            a, b = memo
+            na = normals[a]
+            da = float(na @ direction)
+            if da < -_PARALLEL:
+                lam = float(offsets[a] - na @ origin) / da
+                if b < 0:
+                    if (normals @ (origin + lam * direction) <= offsets_slack).all():
+                        return lam
+                else:
+                    nb = normals[b]
+                    db = float(nb @ direction)
+                    if db > _PARALLEL and lam > float(offsets[b] - nb @ origin) / db:
+                        return None
         denom = normals @ direction
         num = offsets - normals @ origin
         enters = denom < -_PARALLEL
@@ -309,14 +319,17 @@ class Isolator:
         crossing = enters | leaves
         if not crossing.all() and np.any(num < 0.0, where=~crossing):
             return None  # parallel to a face and outside it
-        ratio = np.divide(num, denom, out=np.full_like(num, -math.inf), where=enters)
-        k = int(ratio.argmax())
-        lam_enter = float(ratio[k])
-        lam_exit = float(np.divide(num, denom, where=leaves, out=np.full_like(num, math.inf)).min())
-        if lam_enter > lam_exit:
+        ratio_in = np.divide(num, denom, out=np.full_like(num, -math.inf), where=enters)
+        ratio_out = np.divide(num, denom, out=np.full_like(num, math.inf), where=leaves)
+        a = int(ratio_in.argmax())
+        b = int(ratio_out.argmin())
+        lam_enter = float(ratio_in[a])
+        if lam_enter == -math.inf:
+            return lam_enter  # (unbounded piece: no entering face)
+        if lam_enter > float(ratio_out[b]):
+            self._entry_face[i] = (a, b)
             return None
-        if lam_enter > -math.inf:
-            self._entry_face[i] = k
+        self._entry_face[i] = (a, -1)
         return lam_enter
 
     def quiet_consistent(self, candidate: int, body: int, wrench_origin, tau: np.ndarray) -> bool:
@@ -545,7 +558,8 @@ class Isolator:
             )
         if rank_deficit > 0:
             messages.append(f"rank deficit {rank_deficit}: contact wrenches not unique")
-        if not ambiguous:
+        if not ambiguous and any(c.kind == "collision" for c in contacts):
+            # (known end-effector wrenches alone: the fit above already is the identification)
             self._identify(contacts, tau, rows)
         return contacts, rank_deficit, ambiguous, "; ".join(messages)
 
