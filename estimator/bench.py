@@ -7,6 +7,8 @@ one full 1 kHz tick without contact (standing still: only the ground under the f
 push, with four end-effector contacts plus one push, and the floor of raw Pinocchio kernels a
 tick needs (crba + rnea + computeJointJacobians), with the ratio tick / floor. All figures come
 from one run on this machine, so compare the ratios rather than absolute numbers across machines.
+Besides wall-clock median and p99 it prints the median CPU time of the measuring thread per call
+("cpu med"), which other processes on a shared machine do not inflate.
 """
 
 from __future__ import annotations
@@ -29,17 +31,26 @@ from .types import EstimatorConfig, Measurement
 
 
 def _time(fn, samples: int, warmup: int = 50) -> dict:
+    """Wall-clock median and p99 per call, and the median CPU time of this thread per call.
+
+    The CPU figure leaves out the time the process waited for a core, so it stays meaningful
+    on a machine shared with other work; the wall-clock figures are what a real-time loop sees.
+    """
     for _ in range(warmup):
         fn()
     out = np.empty(samples)
-    clock = time.perf_counter
+    cpu = np.empty(samples)
+    clock, cpu_clock = time.perf_counter, time.thread_time
     for i in range(samples):
+        c0 = cpu_clock()
         t0 = clock()
         fn()
         out[i] = clock() - t0
+        cpu[i] = cpu_clock() - c0
     return {
         "median_us": float(np.median(out) * 1e6),
         "p99_us": float(np.percentile(out, 99) * 1e6),
+        "cpu_median_us": float(np.median(cpu) * 1e6),
     }
 
 
@@ -107,16 +118,14 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
     results["observer"] = _time(observe, samples)
     comp = LoadCompensator(robot)
     results["compensation"] = _time(lambda: comp.external_subtree_joint(q, v0, v0, ft), samples)
-    iso = est._analyser.iso
+    analyser = est._analyser
     seg = np.zeros((len(robot.sensors), 6))
-    joints = list(range(2, robot.model.njoints))
-    fthr, mthr = est.config.sensor_force_threshold, est.config.sensor_moment_threshold
+    tau_res = tau_full.copy()
 
     def detect():
-        iso.active_joints(tau_full, joints)
-        iso.base_active(tau_full)
-        f, m = seg[:, :3], seg[:, 3:]
-        return (np.sqrt((f * f).sum(1)) > fthr) | (np.sqrt((m * m).sum(1)) > mthr)
+        # the tick's detection: rows of the residual and every segment against thresholds
+        analyser.detect_rows(tau_res)
+        analyser.detect_segments(seg)
 
     results["detection"] = _time(detect, samples)
     model, data = robot.model, robot.model.createData()
@@ -145,7 +154,7 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"robot {args.robot}, {args.samples} samples per figure (microseconds per call)")
-    print(f"{'figure':<18}{'median':>10}{'p99':>10}{'x floor':>9}  notes")
+    print(f"{'figure':<18}{'median':>10}{'p99':>10}{'cpu med':>10}{'x floor':>9}  notes")
     for key in (
         "observer",
         "compensation",
@@ -158,7 +167,10 @@ def main(argv=None) -> int:
         r = res[key]
         ratio = f"{r['ratio_to_floor']:.1f}" if "ratio_to_floor" in r else ""
         note = ", ".join(r.get("contacts", []))
-        print(f"{key:<18}{r['median_us']:>10.1f}{r['p99_us']:>10.1f}{ratio:>9}  {note}")
+        print(
+            f"{key:<18}{r['median_us']:>10.1f}{r['p99_us']:>10.1f}{r['cpu_median_us']:>10.1f}"
+            f"{ratio:>9}  {note}"
+        )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2)

@@ -92,6 +92,18 @@ class _Analyser:
             [self.iso.support_mask(self.sensor_joints[i]) for i in self.top], dtype=float
         ).T.reshape(robot.nv, -1)
 
+    def detect_segments(self, wrench_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per segment: (S, 2) norms of force [N] and moment about the sensor [N m], and (S,)
+        over threshold."""
+        pairs = wrench_sensor.reshape(-1, 2, 3)
+        norms = np.sqrt(np.einsum("sij,sij->si", pairs, pairs))
+        on = (norms[:, 0] > self.seg_force_threshold) | (norms[:, 1] > self.seg_moment_threshold)
+        return norms, on
+
+    def detect_rows(self, tau_res: np.ndarray) -> np.ndarray:
+        """(nv,) bool: generalized-force rows over threshold."""
+        return np.abs(tau_res) > self.iso.row_threshold
+
     def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None, rnea_data=None, smooth=None) -> Estimate:
         """One sample. ``lag`` filters the F/T wrenches like the observer filters tau_ext.
 
@@ -136,11 +148,7 @@ class _Analyser:
             )
             seg_local = w_seg.copy()
             seg_local[:, 3:] -= _cross_rows(origins, w_seg[:, :3])  # moment about the sensor
-            pairs = seg_local.reshape(n_s, 2, 3)
-            norms = np.sqrt(np.einsum("sij,sij->si", pairs, pairs))  # |force|, |moment|
-            on_all = (norms[:, 0] > self.seg_force_threshold) | (
-                norms[:, 1] > self.seg_moment_threshold
-            )
+            norms, on_all = self.detect_segments(seg_local)
             w_seg_lag = None
             for i in on_all.nonzero()[0].tolist():
                 s = robot.sensors[i]
@@ -203,7 +211,7 @@ class _Analyser:
                 seg_amb = seg_amb or amb_s
                 if msg_s:
                     seg_msgs.append(msg_s)
-        over = np.abs(tau_res) > iso.row_threshold
+        over = self.detect_rows(tau_res)
         if cfg.method == "jt" or not use_ft:
             jt, rd, amb, msg = iso.joint_torque_path(
                 tau_res, iso.all_rows, range(2, robot.model.njoints), None, "root"
