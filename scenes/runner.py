@@ -211,7 +211,11 @@ class _Scorer:
                         self.false_alarm_at.append(
                             {"t": t, "links": sorted({c.link for c in unexpected})}
                         )
-        self.alarm_prev = alarm
+            self.alarm_prev = alarm
+            return
+        # outside the scored window an alarm is not held against the run, but one still on
+        # when the window opens (after the warm-up or an event's grace time) counts there
+        self.alarm_prev = False
         if active:
             self._match(e, t, t_now, active, unexpected)
 
@@ -302,6 +306,9 @@ def run_scenario(
     if sc.sim.mode == "standing":
         # the soles stand on the floor: estimate them as end-effector wrenches, not collisions
         settings.setdefault("known_contacts", tuple(link for link, _ in robot.end_effectors[:2]))
+    if sc.sim.mode == "fixed":
+        # the mount holds the base: a known contact carrying the whole mount wrench
+        settings.setdefault("known_contacts", (robot.joint_first_link(1),))
     cfg = EstimatorConfig(dt=sc.sim.dt, **settings)
     est = Estimator(robot, cfg)
 

@@ -164,3 +164,18 @@ def test_custom_sensor_layout_runs_and_refuses_a_trace(tmp_path):
     assert rep["events"][0]["link_est"] == "leg_left_3_link"
     with pytest.raises(ScenarioError, match="sensors"):
         run_scenario(sc, trace=tmp_path / "t.npz")
+
+
+def test_an_alarm_that_never_stops_counts_as_a_false_alarm():
+    # thresholds at zero: the estimator reports a contact on every tick of a quiet stand
+    zero = {
+        "joint_threshold": 0.0,
+        "base_force_threshold": 0.0,
+        "base_moment_threshold": 0.0,
+        "sensor_force_threshold": 0.0,
+        "sensor_moment_threshold": 0.0,
+    }
+    rep = run_scenario("standing_still", duration=0.3, estimator_config=zero)
+    assert rep["false_alarm_ticks"] > 200
+    assert rep["false_alarms"] >= 1
+    assert rep["false_alarm_onsets"][0]["t"] <= 0.06  # counted when the scored window opens
