@@ -127,11 +127,19 @@ class Isolator:
             sn.name: {link for link, g in seg.items() if g == sn.name} for sn in robot.sensors
         }
         self.segment_links["root"] = {link for link, g in seg.items() if g == "root"}
+        self._other_segments = {
+            name: frozenset(self.segment_links) - {name} for name in self.segment_links
+        }
         self.segment_rows_internal = {
             name: np.array([self.vidx[j] for j in js], dtype=int)
             for name, js in self.segment_joints.items()
         }
         self.root_rows = np.r_[np.arange(6), [self.vidx[j] for j in self.root_joints]].astype(int)
+        # the rows of a segment treated as a floating base: its wrench, its internal joints
+        self._segment_rows = {
+            name: np.r_[np.arange(6), idx].astype(int)
+            for name, idx in self.segment_rows_internal.items()
+        }
         self.all_rows = np.arange(model.nv)
         # known end-effector contacts
         ee_points = dict(robot.end_effectors)
@@ -723,11 +731,13 @@ class Isolator:
         if not cols:
             return
         a = np.hstack(cols)
-        sol, *_ = np.linalg.lstsq(a, tau[rows], rcond=None)
+        sol = _lstsq_rank(a, tau[rows], self.config.rank_tolerance)[0]
         k = 0
         for c, n in zip(contacts, sizes, strict=True):
             if n == 3:
-                c.wrench_world = np.r_[sol[k : k + 3], 0.0, 0.0, 0.0]
+                w = np.zeros(6)
+                w[:3] = sol[k : k + 3]
+                c.wrench_world = w
             else:
                 w = sol[k : k + 6]
                 c.wrench_world = _about(w, c.point_world) if c.kind == "end_effector" else w
@@ -749,9 +759,9 @@ class Isolator:
         sensors) are removed. With no internal joint over threshold this is the paper's F/T
         isolation of a single contact; otherwise several contacts per segment are separated.
         """
-        sensor = self.robot.sensor(sensor_name)
+        sensor = self._sensor_by_name[sensor_name]
         joints = self.segment_joints[sensor_name]
-        rows = np.r_[np.arange(6), [self.vidx[j] for j in joints]].astype(int)
+        rows = self._segment_rows[sensor_name]
         tau_seg = np.zeros_like(tau_ext)
         tau_seg[:6] = self.jacobian_world(1)[:, :6].T @ wrench_segment_origin
         internal = tau_ext.copy()
@@ -766,7 +776,7 @@ class Isolator:
             joints,
             allowed,
             sensor_name,
-            skip_segments=set(self.segment_links) - {sensor_name},
+            skip_segments=self._other_segments[sensor_name],
             root_joint=sensor.joint_id,
             method="ft",
         )
@@ -867,9 +877,31 @@ def _skew(p: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
 
 
+_GRAM_MIN_TOL = 1e-6  # relative rank tolerances below this need the SVD of a itself
+
+
 def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
-    """Minimum-norm least squares with an explicit numerical rank (relative tolerance)."""
-    u, s, vt = np.linalg.svd(a, full_matrices=True)
+    """Minimum-norm least squares with an explicit numerical rank (relative tolerance).
+
+    Returns (x, rank, vt, s): the solution, the number of singular values above ``rel_tol``
+    times the largest, the (n, n) right singular vectors as rows (the rows from ``rank`` on span
+    the null space) and the singular values, largest first.
+
+    For tolerances of at least 1e-6 the eigen-decomposition of the small Gram matrix a^T a
+    gives the same rank and null space at about half the cost of an SVD (its eigenvalues are
+    exact to ~1e-16 of the largest, so singular value ratios down to ~1e-8 are resolved); the
+    solution then carries a relative error of about cond(a)^2 * 1e-16 <= 1e-10. Tighter
+    tolerances (exact data, the ideal analysis) use the SVD of a.
+    """
+    if rel_tol >= _GRAM_MIN_TOL:
+        lam, v = np.linalg.eigh(a.T @ a)
+        lam, v = lam[::-1], v[:, ::-1]  # largest first
+        s = np.sqrt(np.maximum(lam, 0.0))
+        rank = int(np.count_nonzero(s > rel_tol * s[0])) if s.size else 0
+        vr = v[:, :rank]
+        x = vr @ ((vr.T @ (a.T @ b)) / lam[:rank])
+        return x, rank, v.T, s
+    u, s, vt = np.linalg.svd(a, full_matrices=a.shape[0] < a.shape[1])
     tol = rel_tol * (s[0] if s.size else 0.0)
     rank = int(np.sum(s > tol))
     coef = (u[:, :rank].T @ b) / s[:rank]
