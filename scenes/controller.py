@@ -1,4 +1,4 @@
-"""Standing controller: joint PD around a posture plus contact-consistent gravity compensation.
+"""Standing controller: joint PD around a posture, contact-consistent gravity compensation, balance.
 
 Feed-forward (standing): with the feet assumed flat on the floor, pick the foot wrenches lambda
 (12,) of least norm that hold the base still, ``Jc_base^T lambda = b_base`` (b = MuJoCo's bias
@@ -8,6 +8,28 @@ floating mode ``tau_ff = b_joints``.
 Explicit PD on light joints diverges unless the gains respect the joint inertia: with M_ii the
 diagonal of the mass matrix at the posture and w = 2 pi 10 Hz, ``kp <= w^2 M_ii`` and
 ``kd <= 2 w M_ii`` (facts note).
+
+Balance (standing, no stepping). It measures only what a robot could: joint and base state (the
+COM, its velocity and the angular momentum follow from them) and the foot wrenches (the foot
+F/T sensors). From the momentum rate minus the foot wrenches it gets the external force and
+moment, expressed as the CoP shift D they cause on a rigid robot (D = h F / m g for a push F at
+height h). It moves three task directions over the planted feet: pelvis shift x, y and a trunk
+pitch (pelvis pitch plus chest pitch joints).
+
+* Sagittal, linear inverted pendulum plus flywheel: with H the angular displacement (integral of
+  the centroidal angular momentum L) of the commanded motion, ``xi = x + v/w + (w/mg) L +
+  (w^2/mg) H`` obeys ``xi' = w (xi - p + D - (w^2/mg) H)`` (p the CoP, w^2 = g/z). A capture-point
+  law asks for the CoP ``xi + (k/w)(xi - x_ref) + D``; what the soles cannot carry is carried by
+  H: the trunk pitches forward against a forward push (hip strategy) while the pelvis goes back,
+  and returns once the soles can carry the push again. The COM and angular-momentum
+  accelerations that physics gives for that CoP and trunk motion are tracked by incremental
+  inversion (the task accelerations corrected by the measured momentum-rate error), which
+  absorbs the push's own effect on the joints; the references never lead the robot by more than
+  a few mm / degrees.
+* Lateral: the two feet carry the push by shifting load (the support is 0.3 m wide); the pelvis
+  leans against D beyond a dead band, critically damped.
+* The ankle torques are clamped to what each sole can carry, so a loaded foot does not tip onto
+  its edge (an unloaded one may lift).
 """
 
 from __future__ import annotations
@@ -23,8 +45,7 @@ from .robots import RobotSimData
 
 MOTIONS = ("none", "wave", "squat")
 GAIN_BOUND_HZ = 10.0
-BALANCE_LIMIT = 0.12  # [m] largest pelvis shift
-# bandwidth, dead band and filter time come from RobotSimData.balance
+G = 9.81  # [m/s^2]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,7 +136,7 @@ def _is_descendant(m: mujoco.MjModel, body: int, ancestor: int) -> bool:
 
 
 class StandingController:
-    """Joint PD + contact-consistent gravity compensation, in MuJoCo coordinates.
+    """Joint PD + contact-consistent gravity compensation + balance, in MuJoCo coordinates.
 
     Torques are returned in ``robot.joint_names`` order (= actuator order).
     """
@@ -156,84 +177,231 @@ class StandingController:
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._jc = np.zeros((6 * len(self.sites), nv_r))
+        self._jbtjb = np.zeros((6, 6))
+        self._lam_rhs = np.zeros(6)
         self.nv_r = nv_r
+        self.dt = m.opt.timestep
         self.torque_limits = torque_limits
         self.balance = self.contact_ff and balance
-        self.delta = np.zeros(2)  # pelvis offset over the feet [m], world x y
-        self.balance_omega, self.balance_deadband, self.balance_filter = sim_data.balance
-        self.delta_rate = np.zeros(2)
-        self.disturbance = np.zeros(2)
-        self._com_hist: list[tuple[float, float, float]] = []
-        self._foot_bodies = np.array([built.model.site_bodyid[s_] for s_ in self.sites], dtype=int)
-        self.shift = self._pelvis_shift_map(built, data, robot, sim_data) if self.balance else None
-        self.dt = m.opt.timestep
+        self._feet = [int(m.site_bodyid[s_]) for s_ in self.sites]
+        self._foot_wrench = None
+        if self.contact_ff:
+            self._update_contact_jacobian(data)
+        if self.balance:
+            self._setup_balance(built, data, robot, sim_data, full)
 
-    def _pelvis_shift_map(self, built, data, robot, sim_data) -> np.ndarray:
-        """(nj, 2) joint change that moves the pelvis by (dx, dy) over planted feet.
+    # ------------------------------------------------------------------ balance: setup
+    def _setup_balance(self, built, data, robot, sim_data, full) -> None:
+        """Task directions, their centroidal map and feed-forward, support and ankle limits.
 
-        Solves each leg's 6x6 foot Jacobian (relative to the base) for a foot motion of
-        (-dx, -dy, 0) with no rotation, linearised at the posture.
+        Three task directions move the upper body over the planted feet, linearised at the
+        posture: pelvis translation x and y (no rotation), and a trunk pitch (pelvis rotation
+        about the base origin about world y, plus ``sim_data.trunk_pitch`` joints). Each has a
+        joint direction (legs solved so the soles do not move), a COM rate and an angular
+        momentum rate, and a feed-forward torque per unit acceleration.
         """
         m = built.model
-        out = np.zeros((robot.nj, 2))
+        par = sim_data.balance
+        self.params = par
+        b0 = built.base_body
+        nv_r, nj = self.nv_r, robot.nj
+        R = data.xmat[b0].reshape(3, 3)
+        twists = np.zeros((6, 3))  # free joint: world linear velocity, body angular velocity
+        twists[0, 0] = 1.0
+        twists[1, 1] = 1.0
+        twists[3:6, 2] = R.T @ np.array([0.0, 1.0, 0.0])  # the top goes towards +x
+        move = np.zeros((nj, 3))
         for foot in sim_data.feet:
-            site = built.sole_sites[foot]
-            mujoco.mj_jacSite(m, data, self._jacp, self._jacr, site)
-            jac = np.vstack([self._jacp, self._jacr])
-            cols = [i for i, d in enumerate(built.dadr) if np.any(jac[:, d] != 0.0)]
-            cols = [i for i in cols if _on_path(m, robot.joint_names[i], built.body[foot])]
+            mujoco.mj_jacSite(m, data, self._jacp, self._jacr, built.sole_sites[foot])
+            jac = np.vstack([self._jacp, self._jacr])[:, :nv_r]
+            cols = [i for i in range(nj) if _on_path(m, robot.joint_names[i], built.body[foot])]
             sub = jac[:, built.dadr[cols]]
-            rhs = np.zeros((6, 2))
-            rhs[0, 0] = rhs[1, 1] = -1.0
-            out[cols] = np.linalg.lstsq(sub, rhs, rcond=None)[0]
-        return out
+            move[cols] = np.linalg.lstsq(sub, -jac[:, :6] @ twists, rcond=None)[0]
+        names = list(robot.joint_names)
+        for name, weight in sim_data.trunk_pitch.items():
+            move[names.index(name), 2] += weight
+        vel = np.zeros((nv_r, 3))
+        vel[:6] = twists
+        vel[built.dadr] = move
+        # COM velocity x and angular momentum about world y per unit rate of each direction
+        scratch = mujoco.MjData(m)
+        scratch.qpos[:] = data.qpos
+        rates = np.zeros((2, 3))
+        for i in range(3):
+            scratch.qvel[:] = 0.0
+            scratch.qvel[:nv_r] = vel[:, i]
+            mujoco.mj_forward(m, scratch)
+            mujoco.mj_subtreeVel(m, scratch)
+            rates[:, i] = scratch.subtree_linvel[b0][0], scratch.subtree_angmom[b0][1]
+        self.sagittal = rates[:, [0, 2]]  # [[c_x per dx, per pitch], [L_y per dx, per pitch]]
+        # feed-forward torque per unit acceleration: M v_dot, the base rows carried by the feet
+        acc_force = full[:nv_r, :nv_r] @ vel
+        jb = self._jc[:, :6]
+        lam = jb @ np.linalg.solve(jb.T @ jb, acc_force[:6])
+        ff = acc_force[built.dadr] - self._jc[:, built.dadr].T @ lam
+        kp, kd = self.kp[:, None], self.kd[:, None]
+        # torque = W @ [dx, dy, pitch, dx rate, pitch rate, dx acc, pitch acc]; the lateral
+        # lean is a position reference only
+        self._task = np.hstack([kp * move, kd * move[:, [0, 2]], ff[:, [0, 2]]])
+        self.task_move = move
+        self._sag_pinv = np.linalg.pinv(move[:, [0, 2]])
+        self._sag = tuple(float(x) for x in self.sagittal.ravel())
+        self._sag_inv = tuple(float(x) for x in np.linalg.inv(self.sagittal).ravel())
+        self._state = np.zeros(7)
+        self._task_state = (0.0,) * 8
+        self._limit = tuple(float(x) for x in par.task_limit)
+        self._windup = (par.windup_shift, par.windup_pitch)
+        self.mass = float(m.body_subtreemass[b0])
+        self._mg = self.mass * G
+        self.com_ref = np.array(data.subtree_com[b0][:2])
+        self._com_ref_x = float(self.com_ref[0])
+        self._dist_gain = self.dt / (par.filter_time + self.dt)
+        corners = []
+        for foot in sim_data.feet:
+            g = built.sole_geoms[foot]
+            gc, gR, h = data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), m.geom_size[g]
+            for sx in (-1.0, 1.0):
+                for sy in (-1.0, 1.0):
+                    corners.append(gc + gR @ np.array([sx * h[0], sy * h[1], -h[2]]))
+        corners = np.array(corners)
+        lo, hi = corners[:, 0].min(), corners[:, 0].max()
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * par.cop_margin
+        self.support_x = (float(mid - half), float(mid + half))
+        self.disturbance = (0.0, 0.0)
+        self._dist = (0.0, 0.0)
+        self._prev = None
+        self._foot_wrench = None
+        self._setup_ankle_limit(built, data, robot, sim_data, corners)
 
-    def _update_balance(self, data: mujoco.MjData) -> None:
-        """Shift the pelvis so the centre of pressure stays where it is at rest.
+    def _setup_ankle_limit(self, built, data, robot, sim_data, corners) -> None:
+        """Per ankle joint, how its torque depends on the foot force for a CoP on the sole.
 
-        Linear inverted pendulum: p = x - (z/g) x_dd + D, with p the CoP, x the CoM and D the CoP
-        shift caused by external forces. D is measured from the foot wrenches and the CoM's own
-        motion (so the controller's motion does not feed back), low-passed, and the pelvis is
-        moved (critically damped) towards -D: the CoM goes where the push's moment is balanced.
+        A foot on the ground carries a joint torque ``f . ((c - anchor) x axis)`` for a ground
+        force f at sole point c. With c = centre + u hx ex + v hy ey (|u|, |v| <= margin) that is
+        ``f . w0 + u f . wx + v f . wy``, so the torque that keeps the foot flat lies within
+        ``f . w0 -+ (|f . wx| + |f . wy|)``. The ankle joints are the two closest to the foot.
         """
-        x = data.subtree_com[self.built.base_body]
-        hist = self._com_hist
-        hist.append((float(x[0]), float(x[1]), float(x[2])))
-        if len(hist) > 3:
-            hist.pop(0)
-        w6 = data.cfrc_ext[self._foot_bodies].sum(axis=0)
-        tqx, tqy, fx, fy, fz = float(w6[0]), float(w6[1]), float(w6[3]), float(w6[4]), float(w6[5])
-        if len(hist) < 3 or fz < 1.0:
+        m = built.model
+        out = []
+        margin = self.params.sole_margin
+        for k, foot in enumerate(sim_data.feet):
+            fb = built.body[foot]
+            path = [i for i in range(robot.nj) if _on_path(m, robot.joint_names[i], fb)]
+            path.sort(key=lambda i: _depth(m, int(m.jnt_bodyid[m.joint(robot.joint_names[i]).id])))
+            sole = corners[4 * k : 4 * k + 4]  # (-x -y), (-x +y), (+x -y), (+x +y)
+            centre = sole.mean(axis=0)
+            half_x = 0.5 * margin * (sole[2] - sole[0])
+            half_y = 0.5 * margin * (sole[1] - sole[0])
+            for i in path[-2:]:
+                jid = m.joint(robot.joint_names[i]).id
+                a, anchor = data.xaxis[jid], data.xanchor[jid]
+                rows = (np.cross(centre - anchor, a), np.cross(half_x, a), np.cross(half_y, a))
+                out.append((int(i), k, *(tuple(float(x) for x in r) for r in rows)))
+        self._ankles = tuple(out)
+        self.ankle_idx = np.array([a[0] for a in out])
+
+    # ------------------------------------------------------------------ balance: update
+    def _update_balance(self, data: mujoco.MjData, q_err: np.ndarray) -> None:
+        """One tick of the balance (see the module docstring); updates ``self._state``.
+
+        Args:
+            q_err: (nj,) posture reference minus joint position [rad].
+        """
+        b0 = self.built.base_body
+        mujoco.mj_subtreeVel(self.built.model, data)
+        cx, _, cz = data.subtree_com[b0].tolist()
+        vx, vy, _ = data.subtree_linvel[b0].tolist()
+        lx, ly, _ = data.subtree_angmom[b0].tolist()
+        cfrc = data.cfrc_ext
+        foot_wrench = [cfrc[b].tolist() for b in self._feet]
+        self._foot_wrench = foot_wrench
+        tx = ty = fx = fy = fz = 0.0
+        for w in foot_wrench:
+            tx += w[0]
+            ty += w[1]
+            fx += w[3]
+            fy += w[4]
+            fz += w[5]
+        prev = self._prev
+        self._prev = (vx, vy, lx, ly)
+        mass, mg, dt = self.mass, self._mg, self.dt
+        if prev is None or fz < 0.2 * mg or cz < 0.05:
             return
-        (x0, y0, _), (x1, y1, z1), (x2, y2, _) = hist
-        # cfrc_ext is from the previous tick, as is the centred acceleration
-        rz = -z1
-        cop_x = x1 + (rz * fx - tqy) / fz
-        cop_y = y1 + (tqx + rz * fy) / fz
-        dt = self.dt
-        k = (z1 / 9.81) / (dt * dt)
-        dist_x = cop_x - x1 + k * (x2 - 2.0 * x1 + x0)
-        dist_y = cop_y - y1 + k * (y2 - 2.0 * y1 + y0)
-        a = dt / (self.balance_filter + dt)
-        dx, dy = self.disturbance
-        dx += a * (dist_x - dx)
-        dy += a * (dist_y - dy)
-        self.disturbance[:] = (dx, dy)
-        # dead band: at rest the estimate only carries modelling noise, which the shift would
-        # otherwise amplify into a sway
-        band = self.balance_deadband
-        tx = -math.copysign(max(abs(dx) - band, 0.0), dx)
-        ty = -math.copysign(max(abs(dy) - band, 0.0), dy)
-        n = math.hypot(tx, ty)
-        if n > BALANCE_LIMIT:
-            tx, ty = tx * BALANCE_LIMIT / n, ty * BALANCE_LIMIT / n
-        w = self.balance_omega
-        px, py = self.delta
-        vx, vy = self.delta_rate
-        vx += dt * (w * w * (tx - px) - 2.0 * w * vx)
-        vy += dt * (w * w * (ty - py) - 2.0 * w * vy)
-        self.delta_rate[:] = (vx, vy)
-        self.delta[:] = (px + dt * vx, py + dt * vy)
+        par = self.params
+        # disturbance D: the external (push) force and moment about the COM, from the momentum
+        # rates minus the foot wrenches (both of the previous tick), as the CoP shift they would
+        # cause on a rigid robot
+        acc_x = (vx - prev[0]) / dt
+        ldot = (ly - prev[3]) / dt
+        a = self._dist_gain
+        d0, d1 = self._dist
+        d0 += a * ((ldot - ty + cz * (mass * acc_x - fx)) / mg - d0)
+        push_fy = mass * (vy - prev[1]) / dt - fy
+        push_mx = (lx - prev[2]) / dt - tx
+        d1 += a * ((cz * push_fy - push_mx) / mg - d1)
+        self._dist = (d0, d1)
+        dx, dy, th, dxd, thd, dxdd, thdd, dyd = self._task_state
+        # ---- sagittal: capture point augmented by the angular momentum and its integral
+        a_d, a_t, b_d, b_t = self._sag
+        omega = math.sqrt(G / cz)
+        kap = omega * omega / mg
+        h = b_d * dx + b_t * th
+        xi = cx + vx / omega + (omega / mg) * ly + kap * h
+        need = xi + (par.dcm_gain / omega) * (xi - self._com_ref_x) + d0
+        lo, hi = self.support_x
+        h_req = (need - min(max(need, lo), hi)) / kap
+        p = min(max(need - kap * h, lo), hi)
+        # trunk pitch: towards the angular displacement the soles cannot carry
+        tmax, wt = par.trunk_limit, par.trunk_omega
+        th_des = min(max((h_req - b_d * dx) / b_t, -tmax), tmax)
+        th_acc = wt * wt * (th_des - th) - 2.0 * wt * thd
+        # COM acceleration physics gives for this CoP and trunk motion (LIPM + flywheel)
+        mz = mass * cz
+        cdd = (omega * omega * (cx - p + d0) - (b_t - b_d * a_t / a_d) * th_acc / mz) / (
+            1.0 + b_d / (a_d * mz)
+        )
+        ldot_des = b_d * (cdd - a_t * th_acc) / a_d + b_t * th_acc
+        # incremental inversion: correct the task accelerations by the measured error
+        e0, e1 = cdd - acc_x, ldot_des - ldot
+        i00, i01, i10, i11 = self._sag_inv
+        gain = par.indi_gain
+        dxdd += gain * (i00 * e0 + i01 * e1)
+        thdd += gain * (i10 * e0 + i11 * e1)
+        dxd += dt * dxdd
+        thd += dt * thdd
+        lim_x, lim_y, lim_t = self._limit
+        dx = min(max(dx + dt * dxd, -lim_x), lim_x)
+        th = min(max(th + dt * thd, -lim_t), lim_t)
+        # anti-windup: the sagittal references stay near where the robot is
+        mdx, mth = (self._sag_pinv @ q_err).tolist()
+        wx, wth = self._windup
+        dx = min(max(dx, -mdx - wx), -mdx + wx)
+        th = min(max(th, -mth - wth), -mth + wth)
+        # ---- lateral: lean the pelvis against the disturbance, critically damped
+        target = -math.copysign(max(abs(d1) - par.lateral_deadband, 0.0), d1)
+        w = par.lateral_omega
+        dyd += dt * (w * w * (target - dy) - 2.0 * w * dyd)
+        dy = min(max(dy + dt * dyd, -lim_y), lim_y)
+        self._task_state = (dx, dy, th, dxd, thd, dxdd, thdd, dyd)
+        self._state[:] = (dx, dy, th, dxd, thd, dxdd, thdd)
+        self.disturbance = (d0, d1)
+
+    def _limit_ankles(self, tau: np.ndarray) -> None:
+        """Clamp the ankle torques to what the soles can carry (the feet stay flat)."""
+        floor = self.params.ankle_floor
+        wrench = self._foot_wrench
+        for i, k, w0, wx, wy in self._ankles:
+            _, _, _, fx, fy, fz = wrench[k]
+            t0 = fx * w0[0] + fy * w0[1] + fz * w0[2]
+            r = abs(fx * wx[0] + fy * wx[1] + fz * wx[2]) + abs(
+                fx * wy[0] + fy * wy[1] + fz * wy[2]
+            )
+            v = tau[i]
+            lo, hi = min(t0 - r, -floor), max(t0 + r, floor)
+            if v < lo:
+                tau[i] = lo
+            elif v > hi:
+                tau[i] = hi
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Joint position [rad] and velocity [rad/s] references at time ``t``."""
@@ -256,32 +424,54 @@ class StandingController:
         dq = a * (fade * dshape + dfade * shape)
         return q, dq
 
+    def _update_contact_jacobian(self, data: mujoco.MjData) -> None:
+        m = self.built.model
+        jc, nv_r = self._jc, self.nv_r
+        direct = m.nv == nv_r  # rows of jc are (3, nv) blocks MuJoCo can write into
+        for i, site in enumerate(self.sites):
+            if direct:
+                mujoco.mj_jacSite(m, data, jc[6 * i : 6 * i + 3], jc[6 * i + 3 : 6 * i + 6], site)
+            else:
+                mujoco.mj_jacSite(m, data, self._jacp, self._jacr, site)
+                jc[6 * i : 6 * i + 3] = self._jacp[:, :nv_r]
+                jc[6 * i + 3 : 6 * i + 6] = self._jacr[:, :nv_r]
+
     def torques(self, data: mujoco.MjData, t: float) -> np.ndarray:
         """(nj,) joint torques [N m] for the current state (after ``mj_step1``)."""
         b = self.built
-        q = data.qpos[b.qadr]
-        dq = data.qvel[b.dadr]
-        bias = data.qfrc_bias
         q_ref, dq_ref = self.reference(t)
+        q_err = q_ref - data.qpos[b.qadr]
+        tau = self.kp * q_err + self.kd * (dq_ref - data.qvel[b.dadr])
+        bias = data.qfrc_bias
         if self.balance:
-            self._update_balance(data)
-            q_ref = q_ref + self.shift @ self.delta
-        tau = self.kp * (q_ref - q) + self.kd * (dq_ref - dq)
+            self._update_balance(data, q_err)
+            tau += self._task @ self._state
         if self.contact_ff:
-            m = b.model
+            self._update_contact_jacobian(data)
             jc = self._jc
-            for i, site in enumerate(self.sites):
-                mujoco.mj_jacSite(m, data, self._jacp, self._jacr, site)
-                jc[6 * i : 6 * i + 3] = self._jacp[:, : self.nv_r]
-                jc[6 * i + 3 : 6 * i + 6] = self._jacr[:, : self.nv_r]
             jb = jc[:, :6]
-            lam = jb @ np.linalg.solve(jb.T @ jb, bias[:6])
-            tau += bias[b.dadr] - jc[:, b.dadr].T @ lam
+            # least-norm foot wrenches that hold the base: jb (jb^T jb)^-1 bias_base
+            a = self._jbtjb
+            np.matmul(jb.T, jb, out=a)
+            rhs = self._lam_rhs
+            mujoco.mju_cholFactor(a, 0.0)
+            mujoco.mju_cholSolve(rhs, a, bias[:6])
+            tau += (bias[: self.nv_r] - (jb @ rhs) @ jc)[b.dadr]
         else:
             tau += bias[b.dadr]
+        if self.balance and self.params.ankle_limit and self._foot_wrench:
+            self._limit_ankles(tau)
         if self.torque_limits:
             np.clip(tau, -b.effort, b.effort, out=tau)
         return tau
+
+
+def _depth(m: mujoco.MjModel, body: int) -> int:
+    n = 0
+    while body > 0:
+        body = int(m.body_parentid[body])
+        n += 1
+    return n
 
 
 def _on_path(m: mujoco.MjModel, joint: str, body: int) -> bool:

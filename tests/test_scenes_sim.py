@@ -8,27 +8,79 @@ import pytest
 from scenes import ChannelNoise, MotionConfig, NoiseConfig, Push, SimConfig, Simulation
 
 
-def _push_and_watch(sim, link, force, seconds=1.5):
-    point = sim.surface_point(link, force)
+def _push_and_watch(sim, link, force, seconds=1.5, offset=(0.0, 0.0, 0.0)):
+    point = sim.surface_point(link, force, offset)
     sim.add_push(Push(link=link, point_world=tuple(point), force_world=force, duration=0.5))
     sim.step(int(seconds / sim.dt))
     return sim.fallen
 
 
-@pytest.mark.parametrize(
-    ("link", "force"),
-    [
-        ("torso_2_link", (0.0, 100.0, 0.0)),
-        ("torso_2_link", (-100.0, 0.0, 0.0)),
-        ("torso_2_link", (80.0, 0.0, 0.0)),
-        ("arm_left_4_link", (-100.0, 0.0, 0.0)),
-        ("leg_left_4_link", (-50.0, 0.0, 0.0)),
-        ("leg_right_3_link", (0.0, 50.0, 0.0)),
-    ],
+def _base_tilt_deg(sim):
+    return float(np.degrees(np.arccos(min(1.0, sim.data.xmat[sim.built.base_body][8]))))
+
+
+# The push matrix: torso and forearms 100 N, thighs and shins 50 N, each for 0.5 s in the four
+# horizontal directions, at the surface point the push direction picks. Where that line through a
+# forearm's geometry centre enters it inside the upper arm, the line is taken 4 cm lower.
+_DIRECTIONS = {
+    "+x": (1.0, 0.0, 0.0),
+    "-x": (-1.0, 0.0, 0.0),
+    "+y": (0.0, 1.0, 0.0),
+    "-y": (0.0, -1.0, 0.0),
+}
+_PUSHED = (
+    ("torso_2_link", 100.0),
+    ("arm_left_4_link", 100.0),
+    ("arm_right_4_link", 100.0),
+    ("leg_left_3_link", 50.0),
+    ("leg_left_4_link", 50.0),
+    ("leg_right_3_link", 50.0),
+    ("leg_right_4_link", 50.0),
 )
-def test_talos_survives_half_second_pushes(link, force):
-    sim = Simulation(SimConfig(robot="talos", sensors="none"))
-    assert not _push_and_watch(sim, link, force)
+_LOWER = {("arm_left_4_link", "+x"), ("arm_left_4_link", "-y")}
+_LOWER |= {("arm_right_4_link", "+x"), ("arm_right_4_link", "+y")}
+
+
+@pytest.mark.parametrize(
+    ("link", "direction", "newtons"),
+    [(link, d, f) for link, f in _PUSHED for d in _DIRECTIONS],
+)
+def test_talos_survives_half_second_pushes(talos_none, link, direction, newtons):
+    sim = Simulation(SimConfig(robot="talos", sensors="none"), robot=talos_none)
+    force = tuple(newtons * c for c in _DIRECTIONS[direction])
+    offset = (0.0, 0.0, -0.04) if (link, direction) in _LOWER else (0.0, 0.0, 0.0)
+    assert not _push_and_watch(sim, link, force, seconds=2.5, offset=offset)
+    assert _base_tilt_deg(sim) < 10.0  # back upright (or nearly) 2 s after the push
+
+
+def test_a_forward_chest_push_is_met_by_the_hip_strategy_with_the_feet_flat(talos_none):
+    sim = Simulation(SimConfig(robot="talos", sensors="none"), robot=talos_none)
+    feet = [sim.built.body[f] for f in sim.sim_data.feet]
+    point = sim.surface_point("torso_2_link", (100.0, 0.0, 0.0))
+    sim.add_push(Push(link="torso_2_link", point_world=tuple(point), force_world=(100.0, 0, 0)))
+    worst_foot, worst_base = 0.0, 0.0
+    for _ in range(600):
+        sim.step()
+        worst_foot = max(worst_foot, *(1.0 - sim.data.xmat[f][8] for f in feet))
+        worst_base = max(worst_base, _base_tilt_deg(sim))
+    assert not sim.fallen
+    assert np.degrees(np.arccos(1.0 - worst_foot)) < 1.0  # soles stay flat: no rolling on the toes
+    assert 5.0 < worst_base < 35.0  # the trunk pitched into the push, well short of a fall
+
+
+def test_talos_stands_with_its_com_over_the_middle_of_the_soles(talos_none):
+    sim = Simulation(SimConfig(robot="talos", sensors="none"), robot=talos_none)
+    m, d = sim.model, sim.data
+    corners = []
+    for g in sim.built.sole_geoms.values():
+        half = m.geom_size[g]
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                corners.append(d.geom_xpos[g] + d.geom_xmat[g].reshape(3, 3) @ (half * (sx, sy, 0)))
+    corners = np.array(corners)
+    middle = 0.5 * (corners.min(axis=0) + corners.max(axis=0))
+    com = d.subtree_com[sim.built.base_body]
+    np.testing.assert_allclose(com[:2], middle[:2], atol=0.003)
 
 
 def test_standing_still_does_not_drift_or_sway():
