@@ -781,6 +781,21 @@ class Isolator:
             method="ft",
         )
 
+    def known_contact(self, sensor_name: str, known: _Candidate, wrench_origin: np.ndarray):
+        """A known end effector's contact: the segment wrench about its contact point."""
+        jid, point_joint = self.known_points[known.link]
+        p = self.poses()[jid].act(point_joint)
+        return ContactEstimate(
+            link=known.link,
+            point_world=p,
+            wrench_world=_about(wrench_origin, p),
+            method="ft",
+            kind="end_effector",
+            isolated=True,
+            segment=sensor_name,
+            body_joint=known.joint,
+        )
+
     def ft_segment_contact(
         self,
         sensor_name: str,
@@ -800,19 +815,7 @@ class Isolator:
         """
         known = self.known_segments.get(sensor_name)
         if known is not None:
-            # a known end effector: the wrench about its contact point, no isolation needed
-            jid, point_joint = self.known_points[known.link]
-            p = self.poses()[jid].act(point_joint)
-            return ContactEstimate(
-                link=known.link,
-                point_world=p,
-                wrench_world=_about(wrench_origin, p),
-                method="ft",
-                kind="end_effector",
-                isolated=True,
-                segment=sensor_name,
-                body_joint=known.joint,
-            )
+            return self.known_contact(sensor_name, known, wrench_origin)
         sensor = self._sensor_by_name[sensor_name]
         w0 = wrench_origin
         allowed = self.segment_links[sensor_name]

@@ -78,10 +78,11 @@ class _Analyser:
         self.chain_index = np.zeros(robot.model.njoints, dtype=int)
         for j, name in robot.joint_chain.items():
             self.chain_index[j] = self.chain_names.index(name)
+        self.chain_index_list = self.chain_index.tolist()
         index = {s.name: s.index for s in robot.sensors}
         self.children = [[index[c] for c in s.children] for s in robot.sensors]
         self.n_sensors = len(robot.sensors)
-        self.known_sensor = [s.name in self.iso.known_segments for s in robot.sensors]
+        self.known_sensor = [self.iso.known_segments.get(s.name) for s in robot.sensors]
         self.row_chain_matrix = np.zeros(
             (len(self.iso.row_joint), len(self.chain_names)), dtype=int
         )
@@ -152,8 +153,9 @@ class _Analyser:
             w_seg_lag = None
             for i in on_all.nonzero()[0].tolist():
                 s = robot.sensors[i]
-                if self.known_sensor[i]:
-                    contacts.append(iso.ft_segment_contact(s.name, w_seg[i]))
+                known = self.known_sensor[i]
+                if known is not None:
+                    contacts.append(iso.known_contact(s.name, known, w_seg[i]))
                     continue
                 if w_seg_lag is None:
                     w_seg_lag = seg_matrix @ w_d_lag
@@ -233,32 +235,34 @@ class _Analyser:
                 jt = [iso._unisolated(_root_candidate(robot), tau_res[:6] * np.nan, "ft", "root")]
                 msg = "contact on a part no F/T sensor sees (use method 'auto' or 'jt')"
         contacts.extend(jt)
-        notes = [msg, *seg_msgs]
-        for c in contacts:
-            if not c.isolated and c.segment != "root" and c.kind == "unisolated":
+        unisolated = [c for c in contacts if not c.isolated]
+        notes = [m for m in (msg, *seg_msgs) if m]
+        for c in unisolated:
+            if c.segment != "root" and c.kind == "unisolated":
                 notes.append(f"segment {c.segment}: the line of action meets no surface")
         joint_active = over[6:]
-        on = (joint_active @ self.row_chain_matrix) > 0
+        on = ((joint_active @ self.row_chain_matrix) > 0).tolist()
+        chain_of = self.chain_index_list
         for c in contacts:
-            on[self.chain_index[c.body_joint]] = True
+            on[chain_of[c.body_joint]] = True
         return Estimate(
             t=t,
             detected=bool(contacts),
             contacts=contacts,
             detected_links=[c.link for c in contacts],
             rank_deficit=rd + seg_rd,
-            ambiguous=amb or seg_amb or any(not c.isolated for c in contacts),
+            ambiguous=amb or seg_amb or bool(unisolated),
             tau_ext=tau_ext,
             tau_residual=tau_res,
             joint_active=joint_active,
             base_active=any(over[:6].tolist()),
-            chains_active=dict(zip(self.chain_names, on.tolist(), strict=True)),
+            chains_active=dict(zip(self.chain_names, on, strict=True)),
             segment_wrench_world=seg_local,
             segment_active=on_all,
             qdd_hat=qdd,
             segment_force_norm=None if norms is None else norms[:, 0],
             segment_moment_norm=None if norms is None else norms[:, 1],
-            message="; ".join(m for m in notes if m),
+            message="; ".join(notes),
         )
 
 
