@@ -458,6 +458,12 @@ class SimBackend:
     def draw_q(self) -> np.ndarray:
         return np.asarray(self.sim.measurement(noise=False).q, dtype=float).copy()
 
+    def link_poses(self) -> dict[str, np.ndarray]:
+        """URDF link -> (4, 4) pose in world of the last tick (the simulator's kinematics of the
+        measured configuration; equal to forward kinematics of ``draw_q()``)."""
+        names, poses = self.sim.link_transforms_world()
+        return dict(zip(names, poses, strict=True))
+
     def true_contacts(self) -> list[TrueContactView]:
         truth = self.sim.truth()
         return [

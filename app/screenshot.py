@@ -29,8 +29,16 @@ def open_page(pw, url: str, width: int = 1280, height: int = 800):
     return browser, page
 
 
-def click_link_and_wait(app, page, link: str, timeout_s: float = 30.0) -> str:
-    """Reset from the page, click `link` at its pixel, wait for push + estimate; returns text."""
+def click_link_and_wait(app, page, link: str, timeout_s: float = 30.0, hold_s: float = 3.0) -> str:
+    """Reset from the page, click `link` at its pixel, wait for push + estimate; returns text.
+
+    The click pushes for ``hold_s`` seconds of simulated time (a tap lasts 0.5 s, which a slow
+    headless browser can miss), and the text is taken while the push still acts.
+    """
+    from app import requests as rq
+    from app.interaction import PushSettings
+
+    app.sim.submit(rq.SetPushSettings(settings=PushSettings(duration_mode="hold", hold_s=hold_s)))
     deadline = time.time() + timeout_s
     while time.time() < deadline and not app.server.get_clients():
         time.sleep(0.2)
@@ -55,7 +63,12 @@ def click_link_and_wait(app, page, link: str, timeout_s: float = 30.0) -> str:
     x = box["x"] + px[0] * box["width"] / camera.image_width
     y = box["y"] + px[1] * box["height"] / camera.image_height
     page.mouse.click(x, y)
-    wanted = [f"push on {link}", f"est. {link}", f"push on {link}: link right"]
+    wanted = [
+        f"push on {link}",
+        f"Pushes acting: {link}",
+        f"est. {link}",
+        f"push on {link}: link right",
+    ]
     handle = page.wait_for_function(
         "(w) => { const t = document.body.innerText;"
         " return w.every((s) => t.includes(s)) ? t : null; }",

@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
+import math
 import os
 import queue
 import threading
@@ -31,6 +32,7 @@ from app.picking import nearest_surface_point, pick, ray_distance
 log = logging.getLogger(__name__)
 
 GRAZE_M = 0.03  # a click whose ray passes this close to a link's collision hull still pushes it
+CATCH_UP_S = 0.5  # a real-time loop this far behind (a stall) catches up; further, it re-anchors
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -126,7 +128,8 @@ class Frame:
         seq: publish counter.
         generation: increments when the robot/simulation is rebuilt.
         t: simulated time [s].
-        rtf: simulated seconds per wall second over the last ~1 s.
+        rtf: simulated seconds per wall second over the last ~1 s (physics ticks stepped, so a
+            reset does not disturb it).
         speed: requested slow-motion factor.
         paused, fallen: states.
         note: backend note (stand-in warning) or the last error.
@@ -143,6 +146,8 @@ class Frame:
         robot_info: set on the first frame after a (re)build, else None.
         env: environment bodies (tables, impactors) for drawing.
         push_count: pushes applied since the app started (all origins).
+        steps: physics ticks stepped since the loop started (resets and rebuilds included).
+        wall: ``time.perf_counter()`` of the simulation when it published the frame [s].
     """
 
     seq: int
@@ -166,6 +171,20 @@ class Frame:
     robot_info: RobotInfo | None = None
     env: list = dataclasses.field(default_factory=list)
     push_count: int = 0
+    steps: int = 0
+    wall: float = 0.0
+
+    def __reduce__(self):
+        # the poses travel as one (L, 4, 4) array: a dict of L small arrays pickles ~10x slower
+        state = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        poses = state.pop("link_poses_world")
+        names = tuple(poses)
+        stacked = np.array(list(poses.values()), dtype=float).reshape(len(names), 4, 4)
+        return (_unpack_frame, (state, names, stacked))
+
+
+def _unpack_frame(state: dict, names: tuple, stacked: np.ndarray) -> Frame:
+    return Frame(**state, link_poses_world=dict(zip(names, stacked, strict=True)))
 
 
 class _FrameSource:
@@ -234,6 +253,8 @@ class SimLoop(_FrameSource):
         self._rtf_window: collections.deque = collections.deque(maxlen=64)
         self._cost_window: collections.deque = collections.deque(maxlen=64)
         self._source_pid: dict[str, int] = {}
+        self._next_end = -math.inf  # earliest t_end of the timed pushes (-inf: recompute)
+        self._body_frames: list[tuple[int, str]] | None = None
         self.stats = {"steps": 0, "frames": 0, "requests": 0}
 
     # ---- public, thread-safe -------------------------------------------------------------
@@ -271,6 +292,8 @@ class SimLoop(_FrameSource):
         self._source_pid.clear()
         robot = backend.robot
         self._pin_data = robot.model.createData()
+        self._body_frames = None
+        self._next_end = -math.inf
         self._pick_meshes = {}
         collision = getattr(robot, "collision", None)
         if collision is not None and hasattr(collision, "link_meshes"):
@@ -313,9 +336,10 @@ class SimLoop(_FrameSource):
                 wall_ref, steps_ref = now, 0
             elif self.realtime:
                 due = int((now - wall_ref) * self._speed / dt) - steps_ref
-                if due > 200:  # more than 0.2 s behind: give up catching up, re-anchor
-                    wall_ref, steps_ref = now - 200 * dt / self._speed, 0
-                    due = 200
+                backlog = int(CATCH_UP_S / dt)
+                if due > backlog:  # further behind than a stall: give up catching up, re-anchor
+                    wall_ref, steps_ref = now - backlog * dt / self._speed, 0
+                    due = backlog
                 due = min(due, 20)
             else:
                 due = 20
@@ -338,6 +362,7 @@ class SimLoop(_FrameSource):
                 time.sleep(max(wait, 0.0002))
 
     def _step_once(self) -> None:
+        """One physics tick plus the app's bookkeeping (kept O(active pushes), usually O(1))."""
         b = self._backend
         try:
             b.step()
@@ -347,29 +372,40 @@ class SimLoop(_FrameSource):
             self._paused = True
             return
         self.stats["steps"] += 1
-        for sp in b.take_started_pushes():
-            self._pushes[sp.pid] = PushView(
-                pid=sp.pid,
-                link=sp.link,
-                point_world=sp.point_world,
-                force_world=sp.force_world,
-                origin="scenario",
-                client_id=-1,
-                t_start=sp.t_start,
-                t_end=sp.t_end,
-            )
-            self._source_pid[sp.name] = sp.pid
+        started = b.take_started_pushes()
+        if started:
+            for sp in started:
+                self._pushes[sp.pid] = PushView(
+                    pid=sp.pid,
+                    link=sp.link,
+                    point_world=sp.point_world,
+                    force_world=sp.force_world,
+                    origin="scenario",
+                    client_id=-1,
+                    t_start=sp.t_start,
+                    t_end=sp.t_end,
+                )
+                self._source_pid[sp.name] = sp.pid
+            self._next_end = -math.inf
+        pushes = self._pushes
+        if not pushes:
+            return
         t = b.time
-        for pid, pv in list(self._pushes.items()):
-            if pv.t_end is not None and t >= pv.t_end:
-                self._pushes.pop(pid, None)
-                self._detect_time.pop(pid, None)
-                b.remove_push(pid)
-        est = b.estimate
-        if est is not None and getattr(est, "detected", False):
-            for pid, pv in self._pushes.items():
-                if pid not in self._detect_time and t >= pv.t_start:
-                    self._detect_time[pid] = t - pv.t_start
+        if t >= self._next_end:
+            for pid, pv in list(pushes.items()):
+                if pv.t_end is not None and t >= pv.t_end:
+                    pushes.pop(pid, None)
+                    self._detect_time.pop(pid, None)
+                    b.remove_push(pid)
+            ends = [pv.t_end for pv in pushes.values() if pv.t_end is not None]
+            self._next_end = min(ends) if ends else math.inf
+        detect = self._detect_time
+        if len(detect) < len(pushes):  # a push still waits for its first detection
+            est = b.estimate
+            if est is not None and getattr(est, "detected", False):
+                for pid, pv in pushes.items():
+                    if pid not in detect and t >= pv.t_start:
+                        detect[pid] = t - pv.t_start
 
     def _add_push(self, cmd: PushCommand, *, origin: str, client_id: int) -> int:
         b = self._backend
@@ -386,6 +422,7 @@ class SimLoop(_FrameSource):
             t_start=t0,
             t_end=None if cmd.duration_s is None else t0 + cmd.duration_s,
         )
+        self._next_end = -math.inf
         return pid
 
     def _remove_push(self, pid: int) -> None:
@@ -394,15 +431,19 @@ class SimLoop(_FrameSource):
         self._backend.remove_push(pid)
 
     def _poses(self) -> dict[str, np.ndarray]:
-        robot = self._backend.robot
-        model = robot.model
-        q = self._backend.draw_q()
-        pin.framesForwardKinematics(model, self._pin_data, q)
-        out = {}
-        for i, f in enumerate(model.frames):
-            if f.type == pin.FrameType.BODY:
-                out[f.name] = self._pin_data.oMf[i].homogeneous.copy()
-        return out
+        """URDF link -> (4, 4) world pose of the last tick (from the backend when it has them,
+        else forward kinematics of its drawing configuration)."""
+        b = self._backend
+        if hasattr(b, "link_poses"):
+            return b.link_poses()
+        model = b.robot.model
+        if self._body_frames is None:
+            self._body_frames = [
+                (i, f.name) for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY
+            ]
+        pin.framesForwardKinematics(model, self._pin_data, b.draw_q())
+        oMf = self._pin_data.oMf
+        return {name: oMf[i].homogeneous for i, name in self._body_frames}
 
     def _resolve_click(self, req: rq.ClickPush) -> tuple[str | None, np.ndarray | None]:
         link, point = self._backend.ray_cast(req.ray_origin_world, req.ray_direction_world)
@@ -431,9 +472,12 @@ class SimLoop(_FrameSource):
     def _drain(self) -> bool:
         """Apply queued requests; returns True if the simulation was rebuilt or reset."""
         rebuilt = False
+        requests = self.requests
         while True:
+            if requests.empty():  # cheap; an exception per loop pass is not
+                return rebuilt
             try:
-                req = self.requests.get_nowait()
+                req = requests.get_nowait()
             except queue.Empty:
                 return rebuilt
             self.stats["requests"] += 1
@@ -554,12 +598,13 @@ class SimLoop(_FrameSource):
     def _publish(self) -> None:
         b = self._backend
         now = time.perf_counter()
-        if self._rtf_window and b.time < self._rtf_window[-1][1]:
-            self._rtf_window.clear()  # reset or rebuild: time went back
-        self._rtf_window.append((now, b.time))
+        steps = self.stats["steps"]
+        if self._rtf_window and b.dt != self._rtf_window[-1][2]:
+            self._rtf_window.clear()  # rebuilt with another step
+        self._rtf_window.append((now, steps, b.dt))
         if len(self._rtf_window) >= 2:
-            (w0, s0), (w1, s1) = self._rtf_window[0], self._rtf_window[-1]
-            rtf = (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
+            (w0, k0, _), (w1, k1, _) = self._rtf_window[0], self._rtf_window[-1]
+            rtf = (k1 - k0) * b.dt / (w1 - w0) if w1 > w0 else 0.0
         else:
             rtf = 0.0
         poses = self._poses()
@@ -625,6 +670,8 @@ class SimLoop(_FrameSource):
             robot_info=self._robot_info if self._info_pending else None,
             env=b.environment(),
             push_count=self.stats.get("pushes", 0),
+            steps=steps,
+            wall=now,
         )
         self._info_pending = False
         if self._sink is not None:
@@ -654,23 +701,78 @@ def run_offline(config: BackendConfig, duration_s: float, fps: float, on_frame) 
     return loop
 
 
+class _PipeSender:
+    """Sends frames and messages to the parent process from its own thread.
+
+    The simulation loop pickles (so the frame is captured as it is now) and hands the bytes
+    over; it never waits for the pipe (a full pipe blocks until the parent's reader catches
+    up, and that reader shares its interpreter lock with the drawing thread). Only the newest
+    frame waits to be sent: a frame still waiting when a newer one comes is dropped (frames
+    are snapshots), and its ``robot_info`` goes with the newer one. Messages (tuples) are
+    never dropped and keep their order.
+    """
+
+    def __init__(self, conn, on_broken: Callable[[], None]) -> None:
+        from multiprocessing.reduction import ForkingPickler
+
+        self._dumps = ForkingPickler.dumps  # what Connection.send uses; recv() reads it back
+        self._conn = conn
+        self._on_broken = on_broken
+        self._items: collections.deque = collections.deque()  # (kind, robot_info, bytes)
+        self._cond = threading.Condition()
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name="frame-sender", daemon=True)
+        self._thread.start()
+
+    def put(self, obj) -> None:
+        is_frame = isinstance(obj, Frame)
+        data = bytes(self._dumps(obj))
+        with self._cond:
+            items = self._items
+            if is_frame and items and items[-1][0] == "frame":
+                _, info, _ = items.pop()
+                self.dropped += 1
+                if obj.robot_info is None and info is not None:  # rare: just after a rebuild
+                    obj = dataclasses.replace(obj, robot_info=info)
+                    data = bytes(self._dumps(obj))
+            items.append(("frame", obj.robot_info, data) if is_frame else ("message", None, data))
+            self._cond.notify()
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Send what is queued, then stop the thread."""
+        with self._cond:
+            self._items.append(("end", None, None))
+            self._cond.notify()
+        self._thread.join(timeout)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._items)
+                _, _, data = self._items.popleft()
+            if data is None:
+                return
+            try:
+                self._conn.send_bytes(data)
+            except (BrokenPipeError, EOFError, OSError):
+                self._on_broken()
+                return
+
+
 def _child_main(config, publish_hz, req_q, conn) -> None:
     """Entry point of the simulation process."""
     import faulthandler
 
     faulthandler.enable()
-
-    def sink(obj) -> None:
-        try:
-            conn.send(obj)
-        except (BrokenPipeError, EOFError, OSError):
-            loop._stop.set()
-
-    loop = SimLoop(config, publish_hz=publish_hz, frame_sink=sink)
+    loop = SimLoop(config, publish_hz=publish_hz)
+    sender = _PipeSender(conn, on_broken=loop._stop.set)
+    loop._sink = sender.put
     loop.requests = req_q
     loop._run()
+    loop.stats["frames_dropped"] = sender.dropped
+    sender.put(("stopped", loop.stats))
+    sender.close()
     try:
-        conn.send(("stopped", loop.stats))
         conn.close()
     except OSError:
         pass

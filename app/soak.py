@@ -3,6 +3,11 @@
 Reports the memory growth of the app (server process + simulation process, resident set size,
 from the end of a warm-up to the end of the run), the real-time factor (simulated time over wall
 time for the whole run, and the range of the published per-second RTF) and the pose stream rate.
+
+The overall RTF counts the physics ticks the simulation stepped (resets included) over the
+simulation's own clock, both read from the first and the last frame of the run. The loop is
+paced to the wall clock and never runs ahead, so a run that keeps real time reads 1.00 within
+a tick or two: the verdict takes >= 0.995 (0.6 s lost in 2 minutes) as keeping real time.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from app.aim import ray_onto_link
 from app.backend import BackendConfig
 from app.server import App
 from app.wsclient import ProcessClient
+
+RTF_KEEPS_REAL_TIME = 0.995  # the paced loop reads 1.00 when it keeps up (see the module doc)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -43,7 +50,7 @@ class SoakReport:
 
     @property
     def passed(self) -> bool:
-        return self.memory_growth_pct < 5.0 and self.rtf_overall >= 1.0
+        return self.memory_growth_pct < 5.0 and self.rtf_overall >= RTF_KEEPS_REAL_TIME
 
     def text(self) -> str:
         verdict = "PASS" if self.passed else "FAIL"
@@ -53,8 +60,9 @@ class SoakReport:
             f"memory (server + simulation RSS): {self.rss_start_mb:.0f} MB after warm-up -> "
             f"{self.rss_end_mb:.0f} MB at end (peak {self.rss_peak_mb:.0f} MB), growth "
             f"{self.memory_growth_pct:+.1f} % (target < 5 %)\n"
-            f"real-time factor: {self.rtf_overall:.2f} overall (sim time / wall time), per-second "
-            f"min {self.rtf_min:.2f}, median {self.rtf_median:.2f} (target >= 1)\n"
+            f"real-time factor: {self.rtf_overall:.3f} overall (sim time / wall time), per-second "
+            f"min {self.rtf_min:.2f}, median {self.rtf_median:.2f} (target >= 1, paced: "
+            f">= {RTF_KEEPS_REAL_TIME})\n"
             f"stream: server draw rate min {self.stream_hz_min:.0f} Hz; client scene updates "
             f"median {self.client_scene_hz_median:.0f} Hz\n"
             "memory by process (after warm-up -> end):\n"
@@ -101,9 +109,7 @@ def run_soak(
         streams: list[float] = []
         client_hz: list[float] = []
         t_begin = time.perf_counter()
-        sim_t0 = app.sim.latest().t
-        sim_acc = 0.0
-        last_t = sim_t0
+        first = app.sim.latest()
         rss_start = None
         per_start: dict[str, float] = {}
         peak = 0.0
@@ -112,9 +118,6 @@ def run_soak(
         while time.perf_counter() - t_begin < total_s:
             now = time.perf_counter()
             f = app.sim.latest()
-            if f.t >= last_t:
-                sim_acc += f.t - last_t
-            last_t = f.t
             if now >= next_sample:
                 next_sample += 1.0
                 rtfs.append(f.rtf)
@@ -142,6 +145,11 @@ def run_soak(
                     app.sim.submit(rq.ClearPushes())
             time.sleep(0.02)
         wall = time.perf_counter() - t_begin
+        last = app.sim.latest()
+        ticks = last.steps - first.steps
+        rtf_overall = (
+            ticks * last.config.dt / (last.wall - first.wall) if last.wall > first.wall else 0.0
+        )
         time.sleep(0.3)
         landed = app.sim.latest().push_count
         rss_end = _rss_mb(pids)
@@ -157,7 +165,7 @@ def run_soak(
             rss_start_mb=rss_start,
             rss_end_mb=rss_end,
             rss_peak_mb=max(peak, rss_end),
-            rtf_overall=sim_acc / wall,
+            rtf_overall=rtf_overall,
             rtf_min=float(np.min(rtfs[2:] or rtfs)) if rtfs else 0.0,
             rtf_median=float(np.median(rtfs)) if rtfs else 0.0,
             stream_hz_min=float(np.min(streams[2:] or streams)) if streams else 0.0,

@@ -24,7 +24,9 @@ DETECTED_TINT = (110, 165, 255)
 COLLISION_COLOR = (60, 200, 90)
 STATUS_AT = (0.0, 0.75, 1.4)  # world position of the status label [m]
 MAX_ARROW_M = 0.6  # longest drawn force arrow [m]
-POSE_EPS = 2e-6  # pose change below which a node is not re-sent [m, rotation matrix entries]
+# pose change below which a node is not re-sent [m, rotation matrix entries]: 0.1 mm, 0.006 deg
+# (a swaying robot otherwise re-sends every link every frame, ~2 viser messages per link)
+POSE_EPS = 1e-4
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -46,22 +48,22 @@ def wxyz_of(R: np.ndarray) -> np.ndarray:
     Not pinocchio's Quaternion: building one per link per frame leaked ~80 bytes per call
     (pin 4.1.0 / eigenpy), i.e. the server's memory grew by ~0.15 MB/s while drawing.
     """
-    m = np.asarray(R, float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, float)[:3, :3].tolist()
+    tr = m00 + m11 + m22
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
-    out = np.array(q)
-    return out / np.linalg.norm(out)
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return np.array(q) / n
 
 
 def arrow_segments(points, forces, scale: float, *, head_at_point: bool) -> np.ndarray:

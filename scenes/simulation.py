@@ -174,6 +174,8 @@ class Simulation:
         self._geom_is_floor = np.array([k == "floor" for k in self._geom_kind], dtype=bool)
         self._geom_is_event = ~(is_robot | self._geom_is_floor)  # tables, impactors
         self._geom_name = [m.geom(g).name for g in range(m.ngeom)]
+        self._link_names = tuple(b.body)
+        self._link_bodies = np.array(list(b.body.values()), dtype=np.intp)
 
     # ------------------------------------------------------------------ setup
     def _initial_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -612,6 +614,20 @@ class Simulation:
         """URDF link -> (position (3,), quaternion w x y z (4,)) in world, for drawing."""
         d = self.data
         return {n: (d.xpos[bid].copy(), d.xquat[bid].copy()) for n, bid in self.built.body.items()}
+
+    def link_transforms_world(self) -> tuple[tuple[str, ...], np.ndarray]:
+        """(URDF link names, (L, 4, 4) homogeneous link poses in world [m]) of the last tick.
+
+        MuJoCo's kinematics of q_k (the measured configuration), in one vectorised read: what
+        drawing at 30-60 Hz needs, without a forward-kinematics pass.
+        """
+        ids = self._link_bodies
+        out = np.empty((len(ids), 4, 4))
+        out[:, :3, :3] = self._xmat[ids].reshape(-1, 3, 3)
+        out[:, :3, 3] = self._xpos[ids]
+        out[:, 3, :3] = 0.0
+        out[:, 3, 3] = 1.0
+        return self._link_names, out
 
     def link_geometry_center(self, link: str) -> np.ndarray:
         """(3,) world centre of the axis-aligned box around the link's collision geometry."""
