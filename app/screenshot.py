@@ -69,9 +69,11 @@ def click_link_and_wait(app, page, link: str, timeout_s: float = 30.0, hold_s: f
         f"est. {link}",
         f"push on {link}: link right",
     ]
+    # the estimate must be in the Estimates panel itself (the same text the caller checks)
     handle = page.wait_for_function(
         "(w) => { const t = document.body.innerText;"
-        " return w.every((s) => t.includes(s)) ? t : null; }",
+        " const est = t.split('Estimates').pop().split('Metrics')[0];"
+        " return w.every((s) => t.includes(s)) && est.includes(w[2]) ? t : null; }",
         arg=wanted,
         timeout=timeout_s * 1e3,
         polling=100,
