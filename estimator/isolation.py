@@ -124,9 +124,10 @@ class Isolator:
             for sn in robot.sensors
         }
         self.segment_links = {
-            sn.name: {link for link, g in seg.items() if g == sn.name} for sn in robot.sensors
+            sn.name: frozenset(link for link, g in seg.items() if g == sn.name)
+            for sn in robot.sensors
         }
-        self.segment_links["root"] = {link for link, g in seg.items() if g == "root"}
+        self.segment_links["root"] = frozenset(link for link, g in seg.items() if g == "root")
         self._other_segments = {
             name: frozenset(self.segment_links) - {name} for name in self.segment_links
         }
@@ -665,7 +666,9 @@ class Isolator:
         the body of the last joint over threshold may come from a body further out whose own
         joint torque happened to be small.
         """
-        key = (joint, frozenset(active), frozenset(taken), id(allowed_links))
+        if allowed_links is not None and not isinstance(allowed_links, frozenset):
+            allowed_links = frozenset(allowed_links)  # a value, not an identity, keys the cache
+        key = (joint, frozenset(active), frozenset(taken), allowed_links)
         out = self._following_cache.get(key)
         if out is not None:
             return out

@@ -64,7 +64,9 @@ class _Analyser:
         self.use_ft = config.method in ("ft", "auto") and bool(robot.sensors)
         self.sensor_joints = [s.joint_id for s in robot.sensors]
         self.top = np.array([s.index for s in robot.top_sensors], dtype=int)
-        self.root_links = {link for link, seg in robot.link_segment.items() if seg == "root"}
+        self.root_links = frozenset(
+            link for link, seg in robot.link_segment.items() if seg == "root"
+        )
         self.nj = robot.nj
         # sensor origins in their joint frames (S, 3, 1)
         self._offsets = np.zeros((len(robot.sensors), 3, 1))
