@@ -29,11 +29,12 @@ def open_page(pw, url: str, width: int = 1280, height: int = 800):
     return browser, page
 
 
-def click_link_and_wait(app, page, link: str, timeout_s: float = 30.0, hold_s: float = 3.0) -> str:
+def click_link_and_wait(app, page, link: str, timeout_s: float = 30.0, hold_s: float = 15.0) -> str:
     """Reset from the page, click `link` at its pixel, wait for push + estimate; returns text.
 
-    The click pushes for ``hold_s`` seconds of simulated time (a tap lasts 0.5 s, which a slow
-    headless browser can miss), and the text is taken while the push still acts.
+    The click pushes for ``hold_s`` seconds of simulated time, and the text is taken while the
+    push still acts: a tap lasts 0.5 s, and software-rendering chromium on a loaded machine
+    shows the page's text up to ~8 s late (TALOS stands a 15 s, 50 N push on the chest).
     """
     from app import requests as rq
     from app.interaction import PushSettings

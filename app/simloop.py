@@ -33,6 +33,9 @@ log = logging.getLogger(__name__)
 
 GRAZE_M = 0.03  # a click whose ray passes this close to a link's collision hull still pushes it
 CATCH_UP_S = 0.5  # a real-time loop this far behind (a stall) catches up; further, it re-anchors
+# Real time: step in bursts of this much wall time. Waking up for every 1 ms tick lets other
+# processes run in between and evict the caches: a tick then costs up to twice as much CPU.
+BURST_S = 0.01
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -331,6 +334,7 @@ class SimLoop(_FrameSource):
                 wall_ref, steps_ref = time.perf_counter(), 0
                 dt = self._backend.dt
             now = time.perf_counter()
+            burst = 1
             if self._paused:
                 due = 0
                 wall_ref, steps_ref = now, 0
@@ -340,7 +344,8 @@ class SimLoop(_FrameSource):
                 if due > backlog:  # further behind than a stall: give up catching up, re-anchor
                     wall_ref, steps_ref = now - backlog * dt / self._speed, 0
                     due = backlog
-                due = min(due, 20)
+                burst = min(20, max(1, int(BURST_S * self._speed / dt)))
+                due = min(due, 20) if due >= burst else 0
             else:
                 due = 20
             if due > 0:
@@ -358,7 +363,7 @@ class SimLoop(_FrameSource):
                 self._publish()
                 next_pub = max(next_pub + 1.0 / self.publish_hz, now)
             elif due <= 0:
-                wait = min(next_pub - now, dt / self._speed)
+                wait = min(next_pub - now, burst * dt / self._speed)
                 time.sleep(max(wait, 0.0002))
 
     def _step_once(self) -> None:

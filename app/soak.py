@@ -63,8 +63,9 @@ class SoakReport:
             f"real-time factor: {self.rtf_overall:.3f} overall (sim time / wall time), per-second "
             f"min {self.rtf_min:.2f}, median {self.rtf_median:.2f} (target >= 1, paced: "
             f">= {RTF_KEEPS_REAL_TIME})\n"
-            f"stream: server draw rate min {self.stream_hz_min:.0f} Hz; client scene updates "
-            f"median {self.client_scene_hz_median:.0f} Hz\n"
+            f"stream: server draw rate min {self.stream_hz_min:.0f} Hz; client frames with scene "
+            f"changes median {self.client_scene_hz_median:.0f} Hz (a node is re-sent only when it "
+            "moved)\n"
             "memory by process (after warm-up -> end):\n"
             + "".join(
                 f"  {k}: {a:.0f} -> {b:.0f} MB\n" for k, (a, b) in self.rss_by_process_mb.items()
