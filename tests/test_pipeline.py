@@ -139,6 +139,21 @@ def _pushed_floating_trajectory(robot, steps, link="arm_left_4_link", seed=11):
     return traj, jid, p_local, f_world, onset
 
 
+def _push_readings(robot, traj, jid, p_local, f_world, onset, k, data, comp):
+    """F/T readings at sample k of a pushed trajectory (the push from ``onset`` on)."""
+    q = traj.q[k]
+    pin.forwardKinematics(robot.model, data, q)
+    ext = np.zeros((len(robot.sensors), 6))
+    if k >= onset:
+        m = data.oMi[jid]
+        f_local = m.rotation.T @ f_world
+        w = pin.Force(np.r_[f_local, np.cross(p_local, f_local)])
+        for s in robot.sensors:
+            if jid in s.joints:
+                ext[s.index] = data.oMi[s.joint_id].actInv(m.act(w)).vector
+    return comp.readings_from_external(q, traj.v[k], traj.a[k], ext)
+
+
 def test_streaming_ft_path_with_exact_acceleration_isolates_the_push_exactly(talos_paper):
     robot = talos_paper
     traj, jid, p_local, f_world, onset = _pushed_floating_trajectory(robot, 60)
@@ -148,17 +163,8 @@ def test_streaming_ft_path_with_exact_acceleration_isolates_the_push_exactly(tal
     est = Estimator(robot, cfg)
     errors = []
     for k in range(len(traj.t)):
-        q, v, a = traj.q[k], traj.v[k], traj.a[k]
-        pin.forwardKinematics(robot.model, data, q)
-        ext = np.zeros((len(robot.sensors), 6))
-        if k >= onset:
-            m = data.oMi[jid]
-            f_local = m.rotation.T @ f_world
-            w = pin.Force(np.r_[f_local, np.cross(p_local, f_local)])
-            for s in robot.sensors:
-                if jid in s.joints:
-                    ext[s.index] = data.oMi[s.joint_id].actInv(m.act(w)).vector
-        ft = comp.readings_from_external(q, v, a, ext)
+        q, v = traj.q[k], traj.v[k]
+        ft = _push_readings(robot, traj, jid, p_local, f_world, onset, k, data, comp)
         e = est.step(Measurement(t=traj.t[k], q=q, v=v, tau=traj.tau[k], ft=ft))
         if k >= onset + 2:
             assert e.valid and len(e.contacts) == 1, (k, e.message)
@@ -228,19 +234,10 @@ def test_delayed_ft_readings_are_paired_with_the_joint_samples_of_their_instant(
     traj, jid, p_local, f_world, onset = _pushed_floating_trajectory(robot, 40)
     comp = LoadCompensator(robot, gravity=(0, 0, 0))
     data = robot.model.createData()
-    readings = []
-    for k in range(len(traj.t)):
-        q = traj.q[k]
-        pin.forwardKinematics(robot.model, data, q)
-        ext = np.zeros((len(robot.sensors), 6))
-        if k >= onset:
-            m = data.oMi[jid]
-            f_local = m.rotation.T @ f_world
-            w = pin.Force(np.r_[f_local, np.cross(p_local, f_local)])
-            for s in robot.sensors:
-                if jid in s.joints:
-                    ext[s.index] = data.oMi[s.joint_id].actInv(m.act(w)).vector
-        readings.append(comp.readings_from_external(q, traj.v[k], traj.a[k], ext))
+    readings = [
+        _push_readings(robot, traj, jid, p_local, f_world, onset, k, data, comp)
+        for k in range(len(traj.t))
+    ]
     cfg = EstimatorConfig(method="auto", gravity=(0, 0, 0))
     aligned = Estimator(robot, cfg)
     delayed = Estimator(robot, EstimatorConfig(method="auto", gravity=(0, 0, 0), ft_delay=2))
