@@ -435,6 +435,18 @@ class Isolator:
                     joint=root_joint, kind="free", link=self.robot.joint_first_link(root_joint)
                 )
             )
+        if not cands:
+            # active joints with nothing allowed beyond them (e.g. a waist joint between
+            # sensors whose own links have no collision geometry): detected, not isolable
+            leaf = self.leaves(active)[0]
+            names = ", ".join(self.robot.model.names[j] for j in sorted(active))
+            body = _Candidate(joint=leaf, kind="free", link=self.robot.joint_first_link(leaf))
+            msg = (
+                f"joints {names} over threshold, but no body with collision geometry that "
+                "could explain them lies beyond them (contact on a part without geometry, or "
+                "a model error)"
+            )
+            return [self._unisolated(body, np.full(6, np.nan), method, segment_of)], 0, True, msg
         tau_rows = tau[rows]
         thr_rows = self.row_threshold[rows]
         jac: dict[int, np.ndarray] = {}

@@ -74,6 +74,23 @@ def test_g1_single_contacts_are_isolated(g1_paper):
         assert np.linalg.norm(est.contacts[0].point_world - c.point_world) <= 1e-6
 
 
+def test_joint_torque_with_no_geometry_beyond_it_is_detected_not_isolated(g1_paper):
+    # G1's waist roll joint lies between the hip and torso sensors and its own link has no
+    # collision geometry: a torque there alone has no body to be isolated on
+    robot = g1_paper
+    q = robot.nominal_configuration()
+    ft = static_readings(robot, LoadCompensator(robot), robot.model.createData(), q, [])
+    tau = np.zeros(robot.nv)
+    joint = robot.model.getJointId("waist_roll_joint")
+    tau[robot.model.idx_vs[joint]] = 5.0
+    est = StaticIsolator(robot, EstimatorConfig(method="auto"))(q, tau, ft)
+    assert est.detected and est.ambiguous
+    assert [(c.link, c.kind, c.isolated) for c in est.contacts] == [
+        ("waist_roll_link", "unisolated", False)
+    ]
+    assert "waist_roll_joint" in est.message
+
+
 def test_two_contacts_on_one_chain_with_rank_deficit_are_flagged_not_reported(talos_none):
     robot = talos_none
     iso = StaticIsolator(robot, EstimatorConfig(method="jt", **EXACT))
