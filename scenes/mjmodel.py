@@ -8,7 +8,11 @@ damping, friction loss and armature are off, which is what the estimator assumes
 Collision filtering (MuJoCo's contype / conaffinity bits): robot links never touch each other
 (self contact would be an internal force the method does not model), feet touch the floor only
 through their sole boxes while standing, and the environment (floor, tables, impactors) touches the
-robot.
+robot. By default the compiled model then lists those geom pairs explicitly (``explicit_pairs``):
+every pair MuJoCo's bit and weld filters let through, with the contact parameters its mixing rules
+give, and no geom left for the broad phase. The contacts are the same; the broad phase (a
+bounding box per body, a sweep over all of them, every robot-robot overlap rejected one by one)
+is what a TALOS tick saved.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ GROUP_ENV = 1
 GROUP_SOLE = 3
 
 SOLE_SOLREF = (0.005, 1.0)
+MJ_MINVAL = 1e-15  # MuJoCo's mjMINVAL (solmix below it counts as zero)
 SOLE_THICKNESS = 0.01  # [m]
 SOLE_DROP = 0.002  # [m] sole bottom below the lowest foot geometry point
 MODES = ("standing", "floating", "fixed")
@@ -152,6 +157,7 @@ def build_model(
     tables: tuple[TableSpec, ...] = (),
     impactors: tuple[ImpactorSpec, ...] = (),
     base_pose: tuple[np.ndarray, np.ndarray] | None = None,
+    explicit_pairs: bool = True,
 ) -> BuiltModel:
     """Compile the MuJoCo model of ``robot`` (an estimator ``RobotModel``).
 
@@ -163,6 +169,8 @@ def build_model(
         dt: time step [s].
         tables, impactors: environment objects.
         base_pose: (position (3,), quaternion wxyz (4,)) of the base body, used in "fixed" mode.
+        explicit_pairs: list the colliding geom pairs explicitly instead of leaving them to
+            MuJoCo's broad phase (same contacts, cheaper; see the module docstring).
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; valid choices: {', '.join(MODES)}")
@@ -330,11 +338,89 @@ def build_model(
             ctrllimited=mujoco.mjtLimited.mjLIMITED_FALSE,
         )
 
+    if explicit_pairs:
+        _make_pairs_explicit(spec)
     model = spec.compile()
     out = _index(robot, model, free, sole_names, site_names, env_names, len(impactors))
     lim = np.asarray(robot.model.effortLimit, dtype=float)[6:]
     out.effort = np.where(lim > 0, lim, np.inf)
     return out
+
+
+def _weld(body):
+    """The body a spec body is welded to: itself if it has joints, else its parent's weld."""
+    while body.name != "world" and not body.joints:
+        body = body.parent
+    return body
+
+
+def _make_pairs_explicit(spec) -> None:
+    """Replace the contype / conaffinity filtering by the explicit pairs it would collide.
+
+    A geom pair collides (MuJoCo's ``mj_collision``) when the bits match, the two bodies are
+    not welded together and neither weld is the other's weld parent. Its parameters follow
+    ``mj_contactParam``: the higher priority wins, else condim and friction are maxima and
+    solref / solimp mix by solmix (solref minima when one is a direct reference); margin and
+    gap add up. Every geom's bits are then cleared, so the broad phase has nothing to do.
+    """
+    geoms = [g for g in spec.geoms if g.contype or g.conaffinity]
+    weld = {id(g): _weld(g.parent) for g in geoms}
+    welds = {id(w): w for w in weld.values()}
+    weld_parent = {k: (_weld(w.parent) if w.name != "world" else w) for k, w in welds.items()}
+    for i, g1 in enumerate(geoms):
+        for g2 in geoms[i + 1 :]:
+            if not (g1.contype & g2.conaffinity or g2.contype & g1.conaffinity):
+                continue
+            w1, w2 = weld[id(g1)], weld[id(g2)]
+            if w1 is w2 or w1.name == w2.name:
+                continue
+            if (
+                w1.name != "world"
+                and w2.name != "world"
+                and (w1.name == weld_parent[id(w2)].name or w2.name == weld_parent[id(w1)].name)
+            ):
+                continue
+            _add_pair(spec, g1, g2)
+    for g in geoms:
+        g.contype = 0
+        g.conaffinity = 0
+
+
+def _add_pair(spec, g1, g2) -> None:
+    """An explicit pair with the parameters MuJoCo would give the dynamic contact g1-g2."""
+    if g1.priority != g2.priority:
+        src = g1 if g1.priority > g2.priority else g2
+        condim = src.condim
+        solref = list(src.solref)
+        solimp = list(src.solimp)
+        fri = list(src.friction)
+    else:
+        condim = max(g1.condim, g2.condim)
+        s1, s2 = g1.solmix, g2.solmix
+        if s1 >= MJ_MINVAL and s2 >= MJ_MINVAL:
+            mix = s1 / (s1 + s2)
+        elif s1 < MJ_MINVAL and s2 < MJ_MINVAL:
+            mix = 0.5
+        else:
+            mix = 0.0 if s1 < MJ_MINVAL else 1.0
+        r1, r2 = list(g1.solref), list(g2.solref)
+        if r1[0] > 0 and r2[0] > 0:
+            solref = [mix * a + (1 - mix) * b for a, b in zip(r1, r2, strict=True)]
+        else:
+            solref = [min(a, b) for a, b in zip(r1, r2, strict=True)]
+        solimp = [mix * a + (1 - mix) * b for a, b in zip(g1.solimp, g2.solimp, strict=True)]
+        fri = [max(a, b) for a, b in zip(g1.friction, g2.friction, strict=True)]
+    spec.add_pair(
+        name=f"pair_{g1.name}_{g2.name}",
+        geomname1=g1.name,
+        geomname2=g2.name,
+        condim=condim,
+        solref=solref,
+        solimp=solimp,
+        friction=[fri[0], fri[0], fri[1], fri[2], fri[2]],
+        margin=g1.margin + g2.margin,
+        gap=g1.gap + g2.gap,
+    )
 
 
 def _index(robot, model, free, sole_names, site_names, env_names, n_impactors) -> BuiltModel:

@@ -79,3 +79,49 @@ def test_mujoco_ray_hits_the_estimator_pieces_at_the_same_distance(talos):
             assert min(hits) == pytest.approx(best, abs=1e-6), link
             checked += 1
     assert checked > 100
+
+
+@pytest.mark.parametrize("name", ["sphere_knee", "table_torso", "fixed_arm_push"])
+def test_explicit_contact_pairs_give_the_contacts_of_mujocos_own_filtering(name, monkeypatch):
+    """The explicit pair list collides what the contype / conaffinity filter let through, with
+    the same parameters: same contacts and the same trajectory (ball impact, tables, and a base
+    welded to the world, whose own geoms MuJoCo never collides with the floor)."""
+    import functools
+
+    import scenes.simulation as simulation
+    from scenes.mjmodel import build_model
+    from scenes.scenario import load_scenario
+
+    sc = load_scenario(name)
+    ticks = 450  # past the ball's launch at 0.3 s and its impact
+    runs = {}
+    for explicit in (False, True):
+        monkeypatch.setattr(
+            simulation, "build_model", functools.partial(build_model, explicit_pairs=explicit)
+        )
+        sim = Simulation(sc.sim, robot=sc._robot)
+        m, d = sim.model, sim.data
+        assert (m.npair > 0) == explicit
+        assert not explicit or not (m.geom_contype.any() or m.geom_conaffinity.any())
+        qpos, contacts = [], []
+        for _ in range(ticks):
+            sim.step()
+            qpos.append(d.qpos.copy())
+            c = d.contact
+            contacts.append(
+                sorted(
+                    zip(
+                        c.geom[:, 0].tolist(),
+                        c.geom[:, 1].tolist(),
+                        c.dim.tolist(),
+                        map(tuple, c.solref.tolist()),
+                        map(tuple, c.friction.tolist()),
+                        strict=True,
+                    )
+                )
+            )
+        runs[explicit] = np.array(qpos), contacts
+    (q0, c0), (q1, c1) = runs[False], runs[True]
+    assert any(c0) or sc.sim.mode == "fixed", "the scene should have contacts"
+    assert c0 == c1
+    np.testing.assert_allclose(q1, q0, rtol=0, atol=1e-9)
