@@ -184,11 +184,40 @@ class StandingController:
         self.torque_limits = torque_limits
         self.balance = self.contact_ff and balance
         self._feet = [int(m.site_bodyid[s_]) for s_ in self.sites]
+        self._feet_idx = np.array(self._feet, dtype=np.intp)
         self._foot_wrench = None
+        # views into jc that mj_jacSite writes directly (rows are (3, nv) blocks when the
+        # robot has all the dofs), and jc's base columns
+        jc = self._jc
+        direct = m.nv == nv_r
+        self._jac_rows = tuple(
+            (jc[6 * i : 6 * i + 3], jc[6 * i + 3 : 6 * i + 6], site)
+            if direct
+            else (None, None, site)
+            for i, site in enumerate(self.sites)
+        )
+        self._jac_direct = direct
+        self._jb = jc[:, :6]
+        self._jb_t = self._jb.T
+        self._model = m
+        self._bind(data)
         if self.contact_ff:
             self._update_contact_jacobian(data)
         if self.balance:
             self._setup_balance(built, data, robot, sim_data, full)
+
+    def _bind(self, data: mujoco.MjData) -> None:
+        """Views of the MjData arrays a tick reads (MjData never reallocates them; reading them
+        through ``data`` builds a new array object on every access)."""
+        self._data = data
+        self._qpos, self._qvel, self._bias = data.qpos, data.qvel, data.qfrc_bias
+        self._bias_r = data.qfrc_bias[: self.nv_r]
+        self._bias_base = data.qfrc_bias[:6]
+        b0 = self.built.base_body
+        self._com_b0 = data.subtree_com[b0]
+        self._linvel_b0 = data.subtree_linvel[b0]
+        self._angmom_b0 = data.subtree_angmom[b0]
+        self._cfrc = data.cfrc_ext
 
     # ------------------------------------------------------------------ balance: setup
     def _setup_balance(self, built, data, robot, sim_data, full) -> None:
@@ -250,6 +279,16 @@ class StandingController:
         self._state = np.zeros(7)
         self._task_state = (0.0,) * 8
         self._limit = tuple(float(x) for x in par.task_limit)
+        self._par = (
+            par.dcm_gain,
+            par.trunk_limit,
+            par.trunk_omega,
+            par.indi_gain,
+            par.lateral_omega,
+            par.lateral_deadband,
+        )
+        self._ankle_limit = bool(par.ankle_limit)
+        self._ankle_floor = par.ankle_floor
         self._windup = (par.windup_shift, par.windup_pitch)
         self.mass = float(m.body_subtreemass[b0])
         self._mg = self.mass * G
@@ -307,13 +346,13 @@ class StandingController:
         Args:
             q_err: (nj,) posture reference minus joint position [rad].
         """
-        b0 = self.built.base_body
-        mujoco.mj_subtreeVel(self.built.model, data)
-        cx, _, cz = data.subtree_com[b0].tolist()
-        vx, vy, _ = data.subtree_linvel[b0].tolist()
-        lx, ly, _ = data.subtree_angmom[b0].tolist()
-        cfrc = data.cfrc_ext
-        foot_wrench = [cfrc[b].tolist() for b in self._feet]
+        if data is not self._data:
+            self._bind(data)
+        mujoco.mj_subtreeVel(self._model, data)
+        cx, _, cz = self._com_b0.tolist()
+        vx, vy, _ = self._linvel_b0.tolist()
+        lx, ly, _ = self._angmom_b0.tolist()
+        foot_wrench = self._cfrc[self._feet_idx].tolist()
         self._foot_wrench = foot_wrench
         tx = ty = fx = fy = fz = 0.0
         for w in foot_wrench:
@@ -327,7 +366,7 @@ class StandingController:
         mass, mg, dt = self.mass, self._mg, self.dt
         if prev is None or fz < 0.2 * mg or cz < 0.05:
             return
-        par = self.params
+        dcm_gain, tmax, wt, gain, w, deadband = self._par
         # disturbance D: the external (push) force and moment about the COM, from the momentum
         # rates minus the foot wrenches (both of the previous tick), as the CoP shift they would
         # cause on a rigid robot
@@ -347,12 +386,11 @@ class StandingController:
         kap = omega * omega / mg
         h = b_d * dx + b_t * th
         xi = cx + vx / omega + (omega / mg) * ly + kap * h
-        need = xi + (par.dcm_gain / omega) * (xi - self._com_ref_x) + d0
+        need = xi + (dcm_gain / omega) * (xi - self._com_ref_x) + d0
         lo, hi = self.support_x
         h_req = (need - min(max(need, lo), hi)) / kap
         p = min(max(need - kap * h, lo), hi)
         # trunk pitch: towards the angular displacement the soles cannot carry
-        tmax, wt = par.trunk_limit, par.trunk_omega
         th_des = min(max((h_req - b_d * dx) / b_t, -tmax), tmax)
         th_acc = wt * wt * (th_des - th) - 2.0 * wt * thd
         # COM acceleration physics gives for this CoP and trunk motion (LIPM + flywheel)
@@ -364,7 +402,6 @@ class StandingController:
         # incremental inversion: correct the task accelerations by the measured error
         e0, e1 = cdd - acc_x, ldot_des - ldot
         i00, i01, i10, i11 = self._sag_inv
-        gain = par.indi_gain
         dxdd += gain * (i00 * e0 + i01 * e1)
         thdd += gain * (i10 * e0 + i11 * e1)
         dxd += dt * dxdd
@@ -378,8 +415,7 @@ class StandingController:
         dx = min(max(dx, -mdx - wx), -mdx + wx)
         th = min(max(th, -mth - wth), -mth + wth)
         # ---- lateral: lean the pelvis against the disturbance, critically damped
-        target = -math.copysign(max(abs(d1) - par.lateral_deadband, 0.0), d1)
-        w = par.lateral_omega
+        target = -math.copysign(max(abs(d1) - deadband, 0.0), d1)
         dyd += dt * (w * w * (target - dy) - 2.0 * w * dyd)
         dy = min(max(dy + dt * dyd, -lim_y), lim_y)
         self._task_state = (dx, dy, th, dxd, thd, dxdd, thdd, dyd)
@@ -388,15 +424,13 @@ class StandingController:
 
     def _limit_ankles(self, tau: np.ndarray) -> None:
         """Clamp the ankle torques to what the soles can carry (the feet stay flat)."""
-        floor = self.params.ankle_floor
+        floor = self._ankle_floor
         wrench = self._foot_wrench
-        for i, k, w0, wx, wy in self._ankles:
+        for i, k, (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) in self._ankles:
             _, _, _, fx, fy, fz = wrench[k]
-            t0 = fx * w0[0] + fy * w0[1] + fz * w0[2]
-            r = abs(fx * wx[0] + fy * wx[1] + fz * wx[2]) + abs(
-                fx * wy[0] + fy * wy[1] + fz * wy[2]
-            )
-            v = tau[i]
+            t0 = fx * a0 + fy * a1 + fz * a2
+            r = abs(fx * b0 + fy * b1 + fz * b2) + abs(fx * c0 + fy * c1 + fz * c2)
+            v = tau.item(i)
             lo, hi = min(t0 - r, -floor), max(t0 + r, floor)
             if v < lo:
                 tau[i] = lo
@@ -425,12 +459,11 @@ class StandingController:
         return q, dq
 
     def _update_contact_jacobian(self, data: mujoco.MjData) -> None:
-        m = self.built.model
-        jc, nv_r = self._jc, self.nv_r
-        direct = m.nv == nv_r  # rows of jc are (3, nv) blocks MuJoCo can write into
-        for i, site in enumerate(self.sites):
-            if direct:
-                mujoco.mj_jacSite(m, data, jc[6 * i : 6 * i + 3], jc[6 * i + 3 : 6 * i + 6], site)
+        m, nv_r = self._model, self.nv_r
+        jc = self._jc
+        for i, (jacp, jacr, site) in enumerate(self._jac_rows):
+            if self._jac_direct:  # rows of jc are (3, nv) blocks MuJoCo can write into
+                mujoco.mj_jacSite(m, data, jacp, jacr, site)
             else:
                 mujoco.mj_jacSite(m, data, self._jacp, self._jacr, site)
                 jc[6 * i : 6 * i + 3] = self._jacp[:, :nv_r]
@@ -438,28 +471,34 @@ class StandingController:
 
     def torques(self, data: mujoco.MjData, t: float) -> np.ndarray:
         """(nj,) joint torques [N m] for the current state (after ``mj_step1``)."""
+        if data is not self._data:
+            self._bind(data)
         b = self.built
-        q_ref, dq_ref = self.reference(t)
-        q_err = q_ref - data.qpos[b.qadr]
-        tau = self.kp * q_err + self.kd * (dq_ref - data.qvel[b.dadr])
-        bias = data.qfrc_bias
+        mo = self.motion
+        if mo.kind == "none" or t < mo.start:  # the posture, at rest: kd (0 - dq) = -(kd dq)
+            q_err = self.posture - self._qpos.take(b.qadr)
+            tau = self.kp * q_err
+            tau -= self.kd * self._qvel.take(b.dadr)
+        else:
+            q_ref, dq_ref = self.reference(t)
+            q_err = q_ref - self._qpos.take(b.qadr)
+            tau = self.kp * q_err + self.kd * (dq_ref - self._qvel.take(b.dadr))
         if self.balance:
             self._update_balance(data, q_err)
             tau += self._task @ self._state
         if self.contact_ff:
             self._update_contact_jacobian(data)
-            jc = self._jc
-            jb = jc[:, :6]
+            jb = self._jb
             # least-norm foot wrenches that hold the base: jb (jb^T jb)^-1 bias_base
             a = self._jbtjb
-            np.matmul(jb.T, jb, out=a)
+            np.matmul(self._jb_t, jb, out=a)
             rhs = self._lam_rhs
             mujoco.mju_cholFactor(a, 0.0)
-            mujoco.mju_cholSolve(rhs, a, bias[:6])
-            tau += (bias[: self.nv_r] - (jb @ rhs) @ jc)[b.dadr]
+            mujoco.mju_cholSolve(rhs, a, self._bias_base)
+            tau += (self._bias_r - (jb @ rhs) @ self._jc).take(b.dadr)
         else:
-            tau += bias[b.dadr]
-        if self.balance and self.params.ankle_limit and self._foot_wrench:
+            tau += self._bias.take(b.dadr)
+        if self.balance and self._ankle_limit and self._foot_wrench:
             self._limit_ankles(tau)
         if self.torque_limits:
             np.clip(tau, -b.effort, b.effort, out=tau)
