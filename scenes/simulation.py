@@ -173,6 +173,9 @@ class Simulation:
         self._geom_kind = [b.env_kind.get(g, "floor") for g in range(m.ngeom)]
         self._geom_is_floor = np.array([k == "floor" for k in self._geom_kind], dtype=bool)
         self._geom_is_event = ~(is_robot | self._geom_is_floor)  # tables, impactors
+        self._geom_robot_list = is_robot.tolist()
+        self._geom_floor_list = self._geom_is_floor.tolist()
+        self._geom_event_list = self._geom_is_event.tolist()
         self._geom_name = [m.geom(g).name for g in range(m.ngeom)]
         self._link_names = tuple(b.body)
         self._link_bodies = np.array(list(b.body.values()), dtype=np.intp)
@@ -555,39 +558,48 @@ class Simulation:
         if d.ncon == 0:
             return out
         con = d.contact
-        geom = con.geom
-        if not floor and not self._geom_is_event[geom].any():
-            return out  # only robot-floor (and robot-robot) contacts this tick
-        robot = self._geom_is_robot[geom]
-        keep = (robot[:, 0] != robot[:, 1]) & (con.efc_address >= 0)
+        pairs = con.geom.tolist()
         if not floor:
-            other = np.where(robot[:, 1], geom[:, 0], geom[:, 1])
-            keep &= ~self._geom_is_floor[other]
-        idx = np.flatnonzero(keep)
-        if idx.size == 0:
+            is_event = self._geom_event_list
+            if not any(is_event[g1] or is_event[g2] for g1, g2 in pairs):
+                return out  # only robot-floor (and robot-robot) contacts this tick
+        is_robot, is_floor = self._geom_robot_list, self._geom_floor_list
+        efc = con.efc_address.tolist()
+        idx, sel = [], []  # contact index; (robot geom, other geom, robot is geom2)
+        for i, (g1, g2) in enumerate(pairs):
+            r2 = is_robot[g2]
+            if is_robot[g1] == r2 or efc[i] < 0:
+                continue
+            robot_geom, other = (g2, g1) if r2 else (g1, g2)
+            if not floor and is_floor[other]:
+                continue
+            idx.append(i)
+            sel.append((robot_geom, other, r2))
+        k = len(idx)
+        if k == 0:
             return out
-        k = idx.size
         wrench = np.empty((k, 6))
-        for j, i in enumerate(idx.tolist()):
+        for j, i in enumerate(idx):
             mujoco.mj_contactForce(m, d, i, wrench[j])  # contact frame: normal, t1, t2
-        # rotate to world (frame rows are the contact axes): the same operations as
-        # frame.T @ w per contact, batched
+        # rotate to world (frame rows are the contact axes): frame.T @ w for the force and the
+        # moment as the two columns of one batched product (the same operations per element)
         frame_t = con.frame[idx].reshape(k, 3, 3).transpose(0, 2, 1)
-        wrench[:, :3] = np.matmul(frame_t, wrench[:, :3, None])[..., 0]
-        wrench[:, 3:] = np.matmul(frame_t, wrench[:, 3:, None])[..., 0]
-        on_robot2 = robot[idx, 1]
-        wrench[~on_robot2] *= -1.0  # the force acts from geom1 on geom2: flip for geom1
+        wrench = (
+            np.matmul(frame_t, wrench.reshape(k, 2, 3).transpose(0, 2, 1))
+            .transpose(0, 2, 1)
+            .reshape(k, 6)
+        )
         points = con.pos[idx]
         geom_link, kind, name = self.built.geom_link, self._geom_kind, self._geom_name
-        for j, ((g1, g2), r2) in enumerate(
-            zip(geom[idx].tolist(), on_robot2.tolist(), strict=True)
-        ):
-            robot_geom, other = (g2, g1) if r2 else (g1, g2)
+        for j, (robot_geom, other, r2) in enumerate(sel):
+            w = wrench[j]
+            if not r2:
+                w *= -1.0  # the force acts from geom1 on geom2: flip for geom1
             out.append(
                 TrueContact(
                     link=geom_link[robot_geom],
                     point_world=points[j],
-                    wrench_world=wrench[j],
+                    wrench_world=w,
                     kind=kind[other],
                     source=name[other],
                 )
