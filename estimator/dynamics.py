@@ -28,31 +28,46 @@ reading. The external wrench on the segment between s and the sensors further ou
 
 from __future__ import annotations
 
+import math
+from operator import attrgetter, itemgetter
+
 import numpy as np
 import pinocchio as pin
 
+from .errors import EstimatorError
 from .model import RobotModel
 
 
-def _quat_xyzw_to_matrix(quat: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion given as (x, y, z, w); normalised first."""
-    return pin.Quaternion(quat).normalized().toRotationMatrix()
+def _rotate_relative(quat_from: np.ndarray, quat_to: np.ndarray, vec: np.ndarray) -> tuple:
+    """``R_from^T R_to vec`` for world quaternions (x, y, z, w), each normalised first.
 
-
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+    Python floats: a dozen products cost less than building and multiplying matrices.
+    """
+    x1, y1, z1, w1 = quat_from.tolist()
+    x2, y2, z2, w2 = quat_to.tolist()
+    n1 = 1.0 / math.sqrt(x1 * x1 + y1 * y1 + z1 * z1 + w1 * w1)
+    n2 = 1.0 / math.sqrt(x2 * x2 + y2 * y2 + z2 * z2 + w2 * w2)
+    x1, y1, z1, w1 = -x1 * n1, -y1 * n1, -z1 * n1, w1 * n1  # conjugate of quat_from
+    x2, y2, z2, w2 = x2 * n2, y2 * n2, z2 * n2, w2 * n2
+    # the relative rotation conj(q_from) * q_to
+    x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    a0, a1, a2 = vec.tolist()
+    # rotate: t = 2 u x a, a' = a + w t + u x t
+    t0 = 2.0 * (y * a2 - z * a1)
+    t1 = 2.0 * (z * a0 - x * a2)
+    t2 = 2.0 * (x * a1 - y * a0)
+    return (
+        a0 + w * t0 + (y * t2 - z * t1),
+        a1 + w * t1 + (z * t0 - x * t2),
+        a2 + w * t2 + (x * t1 - y * t0),
+    )
 
 
 def velocity_change(
-    q_prev: np.ndarray,
-    v_prev: np.ndarray,
-    q: np.ndarray,
-    v: np.ndarray,
-    dt: float,
-    rot_prev: np.ndarray | None = None,
-    rot_now: np.ndarray | None = None,
+    q_prev: np.ndarray, v_prev: np.ndarray, q: np.ndarray, v: np.ndarray, dt: float
 ) -> np.ndarray:
     """Acceleration (nv,) in Pinocchio's local convention over one sample of length dt [s].
 
@@ -60,10 +75,8 @@ def velocity_change(
     frame of the earlier sample with the transport term ``-omega x v_lin``.
     """
     a = (v - v_prev) / dt
-    r_prev = _quat_xyzw_to_matrix(q_prev[3:7]) if rot_prev is None else rot_prev
-    r_now = _quat_xyzw_to_matrix(q[3:7]) if rot_now is None else rot_now
     # R_prev^T (R_now v_now - R_prev v_prev) = (R_prev^T R_now) v_now - v_prev
-    l0, l1, l2 = ((r_prev.T @ r_now) @ v[:3]).tolist()
+    l0, l1, l2 = _rotate_relative(q_prev[3:7], q[3:7], v[:3])
     x, y, z, wx, wy, wz = v_prev[:6].tolist()
     a[:3] = (
         (l0 - x) / dt - (wy * z - wz * y),
@@ -87,7 +100,12 @@ class MomentumObserver:
         self.data = robot.model.createData()
         self.gain = float(gain)
         self.dt = float(dt)
+        # (q, v, a) -> M(q) a + n(q, v); another model's RNEA may stand in (``SensorJointModel``)
+        self.inverse_dynamics = self._rnea
         self.reset()
+
+    def _rnea(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        return pin.rnea(self.model, self.data, q, v, a)
 
     def reset(self) -> None:
         """Forget the history; the next sample starts the observer at r = 0."""
@@ -109,20 +127,17 @@ class MomentumObserver:
             owned: the caller hands over q, v and tau_full and will not change them until the
                 next call (they are kept without copying).
         """
-        rot = _quat_xyzw_to_matrix(q[3:7])
         if not owned:
             q, v, tau_full = q.copy(), v.copy(), tau_full.copy()
         if self._q is None:
             self._q, self._v, self._tau, self._t = q, v, tau_full, t
-            self._rot = rot
             self.samples = 1
             return self.r
         dt = self.dt
         if self._t is not None and t > self._t:
             dt = t - self._t
-        a = velocity_change(self._q, self._v, q, v, dt, self._rot, rot)
-        self._rot = rot
-        ma_plus_n = pin.rnea(self.model, self.data, self._q, self._v, a)
+        a = velocity_change(self._q, self._v, q, v, dt)
+        ma_plus_n = self.inverse_dynamics(self._q, self._v, a)
         r = self.r
         self.r = r + min(self.gain * dt, 1.0) * (ma_plus_n - self._tau - r)
         self.last_acceleration = a
@@ -163,6 +178,7 @@ class LoadCompensator:
             ]
             self._proximal.append((i, s.joint_id, prox, others))
         self._joint_list = [s.joint_id for s in sensors]
+        self._pick = _picker(self._joint_list)
         # segment = subtree minus children subtrees
         self.segment_matrix = np.eye(self.n)
         index = {s.name: i for i, s in enumerate(sensors)}
@@ -185,18 +201,21 @@ class LoadCompensator:
         if data is None:
             data = self.data
             pin.rnea(self.model, data, q, v, a)
+        return np.array(list(map(_VECTOR, self._forces_joint(data))))
+
+    def _forces_joint(self, data) -> list:
+        """The (S,) ``pin.Force`` each sensor's subtree needs, joint frames (RNEA just ran)."""
         f = data.f.tolist()
+        forces = self._pick(f)
         if not self._proximal:
-            return np.array([f[j].vector for j in self._joint_list])
-        forces = [f[j] for j in self._joint_list]
+            return forces
+        forces = list(forces)
         for i, j, inertia, others in self._proximal:
-            vj = data.v[j]
-            w = forces[i] - inertia * data.a_gf[j] - inertia.vxiv(vj)
+            w = forces[i] - inertia * data.a_gf[j] - inertia.vxiv(data.v[j])
             for c in others:
                 w -= data.liMi[c].act(f[c])
             forces[i] = w
-        out = np.array([w.vector for w in forces])
-        return out
+        return forces
 
     def external_subtree_joint(self, q, v, a, ft: np.ndarray, data=None) -> np.ndarray:
         """(S, 6) external wrench on each sensor's subtree, joint frame [N, N m]."""
@@ -208,3 +227,116 @@ class LoadCompensator:
         dyn = self.subtree_dynamics_joint(q, v, a)
         x_inv = np.linalg.inv(self.x_sensor_to_joint)
         return np.einsum("sij,sj->si", x_inv, dyn - f_ext_joint)
+
+
+_VECTOR = attrgetter("vector")
+
+
+def _picker(indices: list[int]):
+    """``seq -> tuple(seq[i] for i in indices)`` in one call (itemgetter, any length)."""
+    if len(indices) == 1:
+        (i,) = indices
+        return lambda seq: (seq[i],)
+    return itemgetter(*indices)
+
+
+class SensorJointModel:
+    """The robot's model with a six-DoF joint, held at identity, at every F/T sensor frame.
+
+    Splitting each sensor's body at the sensor frame this way changes no motion, so one RNEA on
+    this model gives, in the rows of the original coordinates, the robot's generalized forces
+    ``M a + n`` and, in the six rows of sensor s's joint, the wrench the parent side must apply
+    to move s's subtree: in the sensor frame, moment about the sensor origin (what the sensor
+    reads when nothing else touches the subtree). The world Jacobian's six columns of sensor s
+    are the sensor frame's motion action matrix ``[[R, skew(p) R], [0, R]]``. Both come out as
+    whole arrays, without a per-sensor call (the same wrenches as ``LoadCompensator``, which
+    takes them from the original model's per-joint forces).
+    """
+
+    def __init__(self, robot: RobotModel, gravity=(0.0, 0.0, -9.81)) -> None:
+        model = robot.model
+        by_joint: dict[int, object] = {}
+        for s in robot.sensors:
+            if s.joint_id in by_joint:
+                raise EstimatorError(f"two F/T sensors on joint {model.names[s.joint_id]!r}")
+            by_joint[s.joint_id] = s
+        split = pin.Model()
+        split.name = model.name
+        split.gravity = pin.Motion(np.r_[np.asarray(gravity, dtype=float), np.zeros(3)])
+        new_id = {0: 0}
+        sensor_joint: dict[int, int] = {}
+        for j in range(1, model.njoints):
+            parent, placement = new_id[model.parents[j]], model.jointPlacements[j]
+            carrier = by_joint.get(model.parents[j])
+            if carrier is not None and (carrier.at_joint or j in carrier.child_joints):
+                # hangs off the carried part: placed relative to the sensor frame
+                parent = sensor_joint[model.parents[j]]
+                placement = carrier.placement_joint.actInv(placement)
+            jid = split.addJoint(parent, model.joints[j], placement, model.names[j])
+            new_id[j] = jid
+            body = model.inertias[j]
+            s = by_joint.get(j)
+            if s is None:
+                split.appendBodyToJoint(jid, body, pin.SE3.Identity())
+                continue
+            sid = split.addJoint(jid, pin.JointModelFreeFlyer(), s.placement_joint, f"{s.name}#ft")
+            sensor_joint[j] = sid
+            carried = body if s.at_joint else s.partial_inertia_joint
+            params = body.toDynamicParameters() - carried.toDynamicParameters()
+            if params[0] > 1e-9 * max(body.mass, 1e-9):
+                split.appendBodyToJoint(
+                    jid, pin.Inertia.FromDynamicParameters(params), pin.SE3.Identity()
+                )
+            split.appendBodyToJoint(sid, s.placement_joint.actInv(carried), pin.SE3.Identity())
+        self.model = split
+        self.data = split.createData()
+        self.n = len(robot.sensors)
+
+        def span(table, sizes, joints):
+            return np.concatenate(
+                [np.arange(table[new_id[j]], table[new_id[j]] + sizes[j]) for j in joints]
+            ).astype(int)
+
+        joints = range(1, model.njoints)
+        self._q_rows = span(split.idx_qs, model.nqs, joints)
+        self._v_rows = span(split.idx_vs, model.nvs, joints)
+        self._q = np.zeros(split.nq)
+        ids = [sensor_joint[s.joint_id] for s in robot.sensors]
+        for sid in ids:
+            self._q[split.idx_qs[sid] + 6] = 1.0  # identity quaternion (x, y, z, w)
+        self._v = np.zeros(split.nv)
+        self._a = np.zeros(split.nv)
+        cols = np.array([split.idx_vs[sid] for sid in ids], dtype=int)[:, None]
+        # per sensor: its six columns, and its rows in (moment, force) order: the motion action
+        # matrix applied to (m, f) in the sensor frame gives (m, f) about the world origin
+        self._cols = (cols + np.arange(6)).reshape(-1)
+        self._rows_mf = (cols + np.array([3, 4, 5, 0, 1, 2])).reshape(-1)
+        self._ft_mf = (6 * np.arange(self.n)[:, None] + np.array([3, 4, 5, 0, 1, 2])).reshape(-1)
+        self._tau = None
+
+    def rnea(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """(nv,) ``M(q) a + n(q, v)`` of the robot [N, N m]; keeps the sensor rows for
+        ``external_subtree_world`` (the sensor joints held at rest)."""
+        self._q[self._q_rows] = q
+        self._v[self._v_rows] = v
+        self._a[self._v_rows] = a
+        self._tau = pin.rnea(self.model, self.data, self._q, self._v, self._a)
+        return self._tau.take(self._v_rows)
+
+    def external_subtree_world(self, ft: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """External wrench on each sensor's subtree at the configuration of the last ``rnea``.
+
+        Args:
+            ft: (S, 6) readings, sensor frames.
+
+        Returns:
+            (S, 6) wrenches (force, moment about the world origin; world axes) [N, N m], and
+            the (S, 6, 6) motion action matrices of the sensor frames ``[[R, skew(p) R],
+            [0, R]]`` (p: sensor origin, world).
+        """
+        n = self.n
+        pin.computeJointJacobians(self.model, self.data, self._q)
+        x_motion = self.data.J.take(self._cols, 1).reshape(6, n, 6).transpose(1, 0, 2)
+        local_mf = self._tau.take(self._rows_mf) - ft.reshape(-1).take(self._ft_mf)
+        world_mf = (x_motion @ local_mf.reshape(n, 6, 1)).reshape(-1)
+        return world_mf.take(self._ft_mf).reshape(n, 6), x_motion

@@ -8,7 +8,7 @@ from collections import deque
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import LoadCompensator, MomentumObserver
+from .dynamics import LoadCompensator, MomentumObserver, SensorJointModel
 from .errors import EstimatorError, unknown_name
 from .isolation import Isolator
 from .model import RobotModel
@@ -61,6 +61,7 @@ class _Analyser:
         self.config = config
         self.iso = Isolator(robot, config)
         self.comp = LoadCompensator(robot, gravity=config.gravity) if robot.sensors else None
+        self.split = SensorJointModel(robot, gravity=config.gravity) if robot.sensors else None
         self.use_ft = config.method in ("ft", "auto") and bool(robot.sensors)
         self.sensor_joints = [s.joint_id for s in robot.sensors]
         self.top = np.array([s.index for s in robot.top_sensors], dtype=int)
@@ -68,14 +69,14 @@ class _Analyser:
             link for link, seg in robot.link_segment.items() if seg == "root"
         )
         self.nj = robot.nj
-        # sensor origins in their joint frames (S, 3, 1)
-        self._offsets = np.zeros((len(robot.sensors), 3, 1))
-        for s in robot.sensors:
-            self._offsets[s.index, :, 0] = s.placement_joint.translation
         self.sensed_segments = frozenset(s.name for s in robot.sensors)
         n_s = len(robot.sensors)
-        self.seg_force_threshold = np.full(n_s, config.sensor_force_threshold)
-        self.seg_moment_threshold = np.full(n_s, config.sensor_moment_threshold)
+        # (S, 2) thresholds of each segment's force and moment norms; the two columns are views
+        self.seg_threshold = np.empty((n_s, 2))
+        self.seg_threshold[:, 0] = config.sensor_force_threshold
+        self.seg_threshold[:, 1] = config.sensor_moment_threshold
+        self.seg_force_threshold = self.seg_threshold[:, 0]
+        self.seg_moment_threshold = self.seg_threshold[:, 1]
         self.chain_names = list(robot.chains)
         self.chain_index = np.zeros(robot.model.njoints, dtype=int)
         for j, name in robot.joint_chain.items():
@@ -86,35 +87,37 @@ class _Analyser:
         self.n_sensors = len(robot.sensors)
         self.known_sensor = [self.iso.known_segments.get(s.name) for s in robot.sensors]
         self.row_chain_matrix = np.zeros(
-            (len(self.iso.row_joint), len(self.chain_names)), dtype=int
+            (len(self.iso.row_joint), len(self.chain_names)), dtype=bool
         )
         self.row_chain_matrix[
             np.arange(len(self.iso.row_joint)), self.chain_index[self.iso.row_joint]
-        ] = 1
-        self.top_masks = np.array(
-            [self.iso.support_mask(self.sensor_joints[i]) for i in self.top], dtype=float
-        ).T.reshape(robot.nv, -1)
+        ] = True
+        # (nv, S): 1 where velocity coordinate k moves the body of top sensor s
+        self.top_mix = np.zeros((robot.nv, len(robot.sensors)))
+        for i in self.top:
+            self.top_mix[:, i] = self.iso.support_mask(self.sensor_joints[i])
 
     def detect_segments(self, wrench_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per segment: (S, 2) norms of force [N] and moment about the sensor [N m], and (S,)
         over threshold."""
-        pairs = wrench_sensor.reshape(-1, 2, 3)
-        norms = np.sqrt(np.einsum("sij,sij->si", pairs, pairs))
-        on = (norms[:, 0] > self.seg_force_threshold) | (norms[:, 1] > self.seg_moment_threshold)
-        return norms, on
+        norms = np.sqrt((wrench_sensor * wrench_sensor).reshape(-1, 2, 3).sum(2))
+        return norms, (norms > self.seg_threshold).any(1)
 
     def detect_rows(self, tau_res: np.ndarray) -> np.ndarray:
         """(nv,) bool: generalized-force rows over threshold."""
         return np.abs(tau_res) > self.iso.row_threshold
 
-    def analyse(self, t, q, v, qdd, tau_ext, ft, lag=None, rnea_data=None, smooth=None) -> Estimate:
+    def analyse(
+        self, t, q, v, qdd, tau_ext, ft, lag=None, dynamics_ready=False, smooth=None
+    ) -> Estimate:
         """One sample. ``lag`` filters the F/T wrenches like the observer filters tau_ext.
 
         The observer output is the external generalized force passed through a first-order
         filter; the F/T wrenches are instantaneous. Before F/T wrenches are subtracted from (or
         compared with) observer torques they go through the same filter (``lag``), so both sides
         carry the same lag. Sensor detection and single-contact F/T isolation use the
-        instantaneous wrenches.
+        instantaneous wrenches. ``dynamics_ready``: the sensor-joint model's RNEA has just run at
+        (q, v, qdd) (the observer's, shared).
         """
         robot, cfg, iso = self.robot, self.config, self.iso
         iso.update_kinematics(q)
@@ -129,28 +132,27 @@ class _Analyser:
                     f"method {cfg.method!r} needs F/T readings for sensors "
                     f"{[s.name for s in robot.sensors]}"
                 )
-            f_d_joint = self.comp.external_subtree_joint(q, v, qdd, ft, rnea_data)
-            oMi = iso.poses()
-            # force maps joint frame -> world axes, moment about the world origin (S, 6, 6):
-            # [[R, 0], [skew(p) R, R]]
-            x_world = np.array([oMi[j].toDualActionMatrix() for j in self.sensor_joints])
+            if not dynamics_ready:
+                self.split.rnea(q, v, qdd)
+            # subtree wrenches about the world origin and the sensor frames' motion action
+            # matrices (S, 6, 6): [[R, skew(p) R], [0, R]]
+            w_d, x_sensor = self.split.external_subtree_world(ft)
             n_s = self.n_sensors
-            w_d = (x_world @ f_d_joint[..., None]).reshape(n_s, 6)  # world origin
-            rot = x_world[:, :3, :3]
-            # sensor origins p + R offset, with skew(p) = (skew(p) R) R^T
-            skew_p = (x_world[:, 3:, :3] @ rot.transpose(0, 2, 1)).reshape(n_s, 9)
-            origins = skew_p.take(_VEE, 1) + (rot @ self._offsets).reshape(n_s, 3)
+            rot = x_sensor[:, :3, :3]
             # the observer-matched copy must not carry the extra smoothing lag
             w_d_lag = w_d if lag is None else lag(w_d)
             if smooth is not None:
                 w_d = smooth(w_d)
             seg_matrix = self.comp.segment_matrix
             w_seg = seg_matrix @ w_d  # world origin
-            tau_res = tau_ext - ((iso.data.J.T @ w_d_lag.take(self.top, 0).T) * self.top_masks).sum(
-                1
-            )
+            # generalized force of the top sensors' wrenches: column k of the world Jacobian
+            # against the wrench of the top sensor whose body k moves
+            tau_res = tau_ext - (iso.data.J * (self.top_mix @ w_d_lag).T).sum(0)
+            # moment about the sensor origin p: p x f = (skew(p) R) R^T f
             seg_local = w_seg.copy()
-            seg_local[:, 3:] -= _cross_rows(origins, w_seg[:, :3])  # moment about the sensor
+            seg_local[:, 3:] -= (
+                x_sensor[:, :3, 3:] @ (rot.transpose(0, 2, 1) @ w_seg[:, :3].reshape(n_s, 3, 1))
+            ).reshape(n_s, 3)
             norms, on_all = self.detect_segments(seg_local)
             w_seg_lag = None
             for i in on_all.nonzero()[0].tolist():
@@ -243,7 +245,7 @@ class _Analyser:
             if c.segment != "root" and c.kind == "unisolated":
                 notes.append(f"segment {c.segment}: the line of action meets no surface")
         joint_active = over[6:]
-        on = ((joint_active @ self.row_chain_matrix) > 0).tolist()
+        on = (joint_active @ self.row_chain_matrix).tolist()  # (boolean: any row of the chain)
         chain_of = self.chain_index_list
         for c in contacts:
             on[chain_of[c.body_joint]] = True
@@ -266,19 +268,6 @@ class _Analyser:
             segment_moment_norm=None if norms is None else norms[:, 1],
             message="; ".join(notes),
         )
-
-
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of two (n, 3) arrays: skew(a_i) b_i."""
-    return ((a @ _SKEW_OF).reshape(-1, 3, 3) @ b[..., None]).reshape(-1, 3)
-
-
-_VEE = np.array([7, 2, 3])  # (x, y, z) of a flattened cross-product matrix
-# a @ _SKEW_OF, reshaped (3, 3), is the cross-product matrix of a
-_SKEW_OF = np.zeros((3, 9))
-for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _SKEW_OF[_j, 3 * _i + _k] = 1.0  # (a x b)_i = eps_ijk a_j b_k
-    _SKEW_OF[_k, 3 * _i + _j] = -1.0
 
 
 def _root_candidate(robot):
@@ -397,8 +386,12 @@ class Estimator:
         self._model.gravity = pin.Motion(np.r_[np.asarray(self.config.gravity), np.zeros(3)])
         self.observer.model = self._model
         self.observer.data = self._model.createData()
-        # the compensator's model has the same gravity: its RNEA is the observer's RNEA
-        self._share_rnea = self._analyser.comp is not None
+        split = self._analyser.split
+        self._share_rnea = split is not None and self.config.acceleration != "observer"
+        if self._share_rnea:
+            # the sensor-joint model's RNEA is the observer's RNEA plus every sensor's subtree
+            # wrench: run once, used by both
+            self.observer.inverse_dynamics = split.rnea
         self._prev: Measurement | None = None
         self._lag_state = None
         self._lag_prev = None
@@ -518,7 +511,7 @@ class Estimator:
                 r,
                 prev[3],
                 lag=self._lag,
-                rnea_data=self.observer.data if self._share_rnea else None,
+                dynamics_ready=self._share_rnea,
                 smooth=self._smooth if self.config.wrench_filter_time > 0 else None,
             )
         if self.noise is not None:

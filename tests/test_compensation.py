@@ -62,3 +62,31 @@ def test_compensation_with_true_acceleration_returns_subtree_external_wrench(tal
                 assert s.child_joints
             scale = max(1.0, np.abs(truth).max())
             assert np.abs(est[s.index] - truth).max() / scale <= 1e-9, s.name
+
+
+def test_sensor_joint_model_gives_the_dynamics_and_the_compensated_wrenches(talos_paper, g1_paper):
+    # the streaming estimator's route (one RNEA on the model split at every sensor) against
+    # the per-joint route of LoadCompensator and the original model's RNEA
+    from estimator.dynamics import SensorJointModel
+
+    rng = np.random.default_rng(4)
+    for robot in (talos_paper, g1_paper):
+        model = robot.model
+        comp, split = LoadCompensator(robot), SensorJointModel(robot)
+        plain = comp.model.createData()
+        for _ in range(5):
+            q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
+            q[:3] = rng.normal(size=3)
+            v, a = rng.normal(size=model.nv), rng.normal(size=model.nv)
+            readings = rng.normal(0, 20, (len(robot.sensors), 6))
+            tau = split.rnea(q, v, a)
+            assert np.abs(tau - pin.rnea(comp.model, plain, q, v, a)).max() <= 1e-9
+            w_world, x_sensor = split.external_subtree_world(readings)
+            joint = comp.external_subtree_joint(q, v, a, readings)
+            pin.forwardKinematics(comp.model, plain, q)
+            for s in robot.sensors:
+                truth = plain.oMi[s.joint_id].act(pin.Force(joint[s.index])).vector
+                scale = max(1.0, np.abs(truth).max())
+                assert np.abs(w_world[s.index] - truth).max() / scale <= 1e-9, s.name
+                frame = plain.oMi[s.joint_id] * s.placement_joint
+                assert np.abs(x_sensor[s.index] - frame.toActionMatrix()).max() <= 1e-9
