@@ -64,17 +64,17 @@ class Bridge:
     def q_pin(self, qpos: np.ndarray) -> np.ndarray:
         """(nq,) Pinocchio configuration from MuJoCo qpos."""
         if self.free:
-            return np.take(qpos, self._q_src)
-        return np.concatenate((self._q_base, np.take(qpos, self._q_src)))
+            return qpos.take(self._q_src)
+        return np.concatenate((self._q_base, qpos.take(self._q_src)))
 
     def v_pin(self, qpos: np.ndarray, qvel: np.ndarray, rotation=None) -> np.ndarray:
         """(nv,) Pinocchio LOCAL velocity from MuJoCo qvel."""
         if not self.free:
             v = np.zeros(self.nv)
-            v[6:] = np.take(qvel, self._v_src)
+            v[6:] = qvel.take(self._v_src)
             return v
         R = self.base_rotation(qpos) if rotation is None else rotation
-        v = np.take(qvel, self._v_src)
+        v = qvel.take(self._v_src)
         v[:3] = R.T @ qvel[:3]
         return v
 
@@ -85,9 +85,9 @@ class Bridge:
         """
         if not self.free:
             f = np.zeros(self.nv)
-            f[6:] = np.take(f_mj, self._v_src)
+            f[6:] = f_mj.take(self._v_src)
             return f
-        f = np.take(f_mj, self._v_src)
+        f = f_mj.take(self._v_src)
         f[:3] = rotation.T @ f_mj[:3]
         return f
 

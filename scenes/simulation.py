@@ -271,6 +271,7 @@ class Simulation:
         self._z0 = float(d.xpos[self.built.base_body][2])
         noise = self.config.noise
         self._noise = NoiseModel(dataclasses.replace(noise, seed=self.config.seed))
+        self._noise_active = noise.active  # the config is frozen
         settle = self.config.settle if self.config.mode == "standing" else 0.0
         motion = self.controller.motion
         self.controller.motion = MotionConfig()
@@ -445,7 +446,7 @@ class Simulation:
             raise RuntimeError("call step() before measurement()")
         t, q, v, tau, ft, _, _ = self._tick
         ft_out = ft if ft.shape[0] else None
-        if noise and self.config.noise.active:
+        if noise and self._noise_active:
             if self._noise_cache is None:
                 nm = self._noise
                 self._noise_cache = (
