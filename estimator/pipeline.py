@@ -101,7 +101,8 @@ class _Analyser:
         """Per segment: (S, 2) norms of force [N] and moment about the sensor [N m], and (S,)
         over threshold."""
         norms = np.sqrt((wrench_sensor * wrench_sensor).reshape(-1, 2, 3).sum(2))
-        return norms, (norms > self.seg_threshold).any(1)
+        over = norms > self.seg_threshold
+        return norms, over[:, 0] | over[:, 1]
 
     def detect_rows(self, tau_res: np.ndarray) -> np.ndarray:
         """(nv,) bool: generalized-force rows over threshold."""
