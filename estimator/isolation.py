@@ -35,8 +35,8 @@ _FEASIBLE = 1e-12  # [m] slack of the feasibility test of a candidate entry poin
 class _Fit:
     w: np.ndarray
     rank: int
-    vt: np.ndarray
-    s: np.ndarray
+    vt: np.ndarray | None  # None: full rank (no null space)
+    s: np.ndarray | None
     resid: np.ndarray
     over: int
     score: tuple
@@ -903,7 +903,8 @@ def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
 
     Returns (x, rank, vt, s): the solution, the number of singular values above ``rel_tol``
     times the largest, the (n, n) right singular vectors as rows (the rows from ``rank`` on span
-    the null space) and the singular values, largest first.
+    the null space) and the singular values, largest first; vt and s are None when the rank
+    is certified full without them.
 
     For tolerances of at least 1e-6 the eigen-decomposition of the small Gram matrix a^T a
     gives the same rank and null space at about half the cost of an SVD (its eigenvalues are
@@ -912,7 +913,20 @@ def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
     tolerances (exact data, the ideal analysis) use the SVD of a.
     """
     if rel_tol >= _GRAM_MIN_TOL:
-        lam, v = np.linalg.eigh(a.T @ a)
+        g = a.T @ a
+        n = g.shape[0]
+        try:
+            g_inv = np.linalg.inv(g) if n else None
+        except np.linalg.LinAlgError:
+            g_inv = None
+        if g_inv is not None:
+            # full rank for certain when sigma_min / sigma_max > rel_tol, with the bounds
+            # sigma_min(a)^2 >= 1 / trace(g^-1) and sigma_max(a)^2 <= trace(g) (the usual case:
+            # an inverse costs a fraction of an eigen-decomposition of the same small matrix)
+            tr_inv = float(g_inv.trace())
+            if tr_inv > 0.0 and rel_tol * rel_tol * tr_inv * float(g.trace()) < 1.0:
+                return g_inv @ (a.T @ b), n, None, None
+        lam, v = np.linalg.eigh(g)
         lam, v = lam[::-1], v[:, ::-1]  # largest first
         s = np.sqrt(np.maximum(lam, 0.0))
         rank = int(np.count_nonzero(s > rel_tol * s[0])) if s.size else 0
@@ -928,8 +942,10 @@ def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
 
 def _determined_blocks(vt: np.ndarray, s: np.ndarray, rank: int, nc: int) -> np.ndarray:
     """Which 6-blocks of the unknown wrench vector the null space leaves untouched."""
-    null = vt[rank:]  # rows span the null space
     out = np.ones(nc, dtype=bool)
+    if vt is None:
+        return out  # full rank
+    null = vt[rank:]  # rows span the null space
     if null.shape[0] == 0:
         return out
     for k in range(nc):
