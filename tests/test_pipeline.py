@@ -285,3 +285,21 @@ def test_ft_delay_must_be_a_whole_number_of_samples(talos_paper):
         Estimator(talos_paper, EstimatorConfig(ft_delay=-1))
     with pytest.raises(EstimatorError, match="ft_delay"):
         Estimator(talos_paper, EstimatorConfig(ft_delay=1.5))
+
+
+def test_rank_revealing_least_squares_agrees_with_the_svd():
+    from estimator.isolation import _lstsq_rank
+
+    rng = np.random.default_rng(11)
+    for rows, cols, rank in [(7, 6, 6), (20, 18, 18), (20, 18, 15), (12, 6, 5), (40, 12, 12)]:
+        u = np.linalg.qr(rng.normal(size=(rows, rank)))[0]
+        v = np.linalg.qr(rng.normal(size=(cols, rank)))[0]
+        a = (u * rng.uniform(1.0, 50.0, rank)) @ v.T  # singular values 1-50, then exact zeros
+        b = rng.normal(size=rows)
+        x, r, vt, _ = _lstsq_rank(a, b, 1e-3)
+        assert r == rank
+        assert (vt is None) == (rank == cols)  # full rank certified without a decomposition
+        if vt is not None:
+            assert np.abs(a @ vt[r:].T).max() < 1e-9  # its rows from the rank on: null space
+        ref = np.linalg.lstsq(a, b, rcond=1e-3)[0]
+        assert np.abs(x - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
