@@ -2,7 +2,9 @@
 
     python -m estimator.bench --robot talos [--json PATH] [--samples N]
 
-Prints median and p99 microseconds per call for the observer, load compensation, detection,
+Prints median and p99 microseconds per call for the observer (its RNEA on the model split at
+the F/T sensors, as in the tick), load compensation (every sensor's subtree wrench in the world
+frame from that RNEA), detection,
 one full 1 kHz tick without contact (standing still: only the ground under the feet), with one
 push, with four end-effector contacts plus one push, and the floor of raw Pinocchio kernels a
 tick needs (crba + rnea + computeJointJacobians), with the ratio tick / floor. All figures come
@@ -21,7 +23,7 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import LoadCompensator, MomentumObserver
+from .dynamics import MomentumObserver, SensorJointModel
 from .errors import EstimatorError
 from .model import load_robot
 from .pipeline import Estimator
@@ -106,7 +108,11 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
 
     q, tau, _, ft = static_standing(robot, q0)
     est = Estimator(robot, EstimatorConfig(known_contacts=feet))
+    # the observer and the compensation as the tick runs them: the observer's RNEA on the
+    # model split at the sensors, then the sensors' subtree wrenches from it
+    split = SensorJointModel(robot)
     obs = MomentumObserver(robot, 500.0, 1e-3)
+    obs.inverse_dynamics = split.rnea
     tau_full = np.concatenate((np.zeros(6), tau))
     v0 = np.zeros(robot.nv)
     k = {"i": 0}
@@ -116,8 +122,8 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
         obs.update(k["i"] * 1e-3, q, v0, tau_full)
 
     results["observer"] = _time(observe, samples)
-    comp = LoadCompensator(robot)
-    results["compensation"] = _time(lambda: comp.external_subtree_joint(q, v0, v0, ft), samples)
+    split.rnea(q, v0, v0)
+    results["compensation"] = _time(lambda: split.external_subtree_world(ft), samples)
     analyser = est._analyser
     seg = np.zeros((len(robot.sensors), 6))
     tau_res = tau_full.copy()
