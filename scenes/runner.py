@@ -92,6 +92,35 @@ class _TraceBuffer:
 
 def _aggregate(contacts):
     """(link, point, force) of a group of true contacts: force-weighted centroid, total force."""
+    if len(contacts) >= 8:
+        return _aggregate_np(contacts)
+    # fewer than 8 terms: numpy sums them in order, so plain Python floats give the same bits
+    fx = fy = fz = ws = px = py = pz = 0.0
+    best, best_w, first = None, -1.0, True
+    for c in contacts:
+        x, y, z = c.wrench_world[:3].tolist()
+        w = math.sqrt(x * x + y * y + z * z)
+        a, b, d = c.point_world.tolist()
+        if first:
+            fx, fy, fz, ws, px, py, pz = x, y, z, w, a * w, b * w, d * w
+            first = False
+        else:
+            fx += x
+            fy += y
+            fz += z
+            ws += w
+            px += a * w
+            py += b * w
+            pz += d * w
+        if w > best_w:  # the first largest, as np.argmax
+            best, best_w = c, w
+    if ws <= 0:
+        return None
+    return best.link, np.array((px / ws, py / ws, pz / ws)), np.array((fx, fy, fz))
+
+
+def _aggregate_np(contacts):
+    """``_aggregate`` on arrays (any number of contacts)."""
     forces = np.array([c.wrench_world[:3] for c in contacts])
     weights = np.sqrt((forces * forces).sum(axis=1))  # np.linalg.norm(axis=1)'s operations
     total = forces.sum(axis=0)
