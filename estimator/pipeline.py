@@ -325,17 +325,24 @@ class NoiseTracker:
         )
         self.adapt = np.concatenate([np.ones(len(self.rows_nominal), dtype=bool), ~fixed, ~fixed])
         self.nominal = np.concatenate([self.rows_nominal, self.f_nominal, self.m_nominal])
+        self._adapt_gain = self.k * self.adapt  # 0 where a signal keeps its nominal threshold
+        self._adapt_mask = self.adapt.astype(float)
         self.mean = None
         self.var = np.zeros(len(self.nominal))
         self.samples = 0
         self._ns = ns
+        self._thr = self.nominal.copy()
 
     def thresholds(self) -> np.ndarray:
         """Current thresholds of all signals (rows, segment forces, segment moments)."""
-        if self.mean is None:
-            return self.nominal.copy()
-        level = self.k * np.sqrt(self.var) + np.abs(self.mean)
-        return np.where(self.adapt, np.maximum(self.nominal, level), self.nominal)
+        return self._thr.copy()
+
+    def _update_thresholds(self) -> None:
+        # max(nominal, k * rms + |mean|) where adapting, the nominal value elsewhere (nominal
+        # thresholds are positive, so a zero level leaves them)
+        level = self._adapt_gain * np.sqrt(self.var)
+        level += self._adapt_mask * np.abs(self.mean)
+        self._thr = np.maximum(self.nominal, level)
 
     def update(self, est: Estimate) -> None:
         """Learn from one estimate's signals; then set the thresholds for the next sample."""
@@ -357,11 +364,12 @@ class NoiseTracker:
             self.mean += dev / n
             self.var += (dev * (x - self.mean) - self.var) / n
         else:
-            learn = np.abs(dev) <= self.thresholds() - np.abs(self.mean)
-            self.mean += np.where(learn, self.alpha_mean * dev, 0.0)
-            self.var += np.where(learn, self.alpha_var * (dev * dev - self.var), 0.0)
+            learn = np.abs(dev) <= self._thr - np.abs(self.mean)
+            self.mean += learn * (self.alpha_mean * dev)
+            self.var += learn * (self.alpha_var * (dev * dev - self.var))
         self.samples += 1
-        thr = self.thresholds()
+        self._update_thresholds()
+        thr = self._thr
         self.a.iso.row_threshold[:] = thr[:nr]
         if ns:
             self.a.seg_force_threshold[:] = thr[nr : nr + ns]
