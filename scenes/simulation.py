@@ -410,9 +410,22 @@ class Simulation:
             R = xmat[body].reshape(3, 3)
             p = xpos[body] + R @ ap.point_link
             f = s * (R @ ap.force if ap.push.frame == "link" else ap.force)
+            # force and moment about the COM added to the body's row in floats: the same
+            # operations as row[:3] += f; row[3:] += (p - xipos) x f
+            f0, f1, f2 = f.tolist()
+            p0, p1, p2 = p.tolist()
+            c0, c1, c2 = xipos[body].tolist()
+            a0, a1, a2 = p0 - c0, p1 - c1, p2 - c2
             row = xfrc[body]
-            row[:3] += f
-            row[3:] += _cross(p - xipos[body], f)
+            x0, x1, x2, x3, x4, x5 = row.tolist()
+            row[:] = (
+                x0 + f0,
+                x1 + f1,
+                x2 + f2,
+                x3 + (a1 * f2 - a2 * f1),
+                x4 + (a2 * f0 - a0 * f2),
+                x5 + (a0 * f1 - a1 * f0),
+            )
             applied.append((ap.push.link, p, f, ap.label, body))
         for pid in done:
             del self.pushes[pid]
