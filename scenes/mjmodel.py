@@ -367,6 +367,7 @@ def _make_pairs_explicit(spec) -> None:
     weld = {id(g): _weld(g.parent) for g in geoms}
     welds = {id(w): w for w in weld.values()}
     weld_parent = {k: (_weld(w.parent) if w.name != "world" else w) for k, w in welds.items()}
+    pairs = []
     for i, g1 in enumerate(geoms):
         for g2 in geoms[i + 1 :]:
             if not (g1.contype & g2.conaffinity or g2.contype & g1.conaffinity):
@@ -380,7 +381,14 @@ def _make_pairs_explicit(spec) -> None:
                 and (w1.name == weld_parent[id(w2)].name or w2.name == weld_parent[id(w1)].name)
             ):
                 continue
-            _add_pair(spec, g1, g2)
+            pairs.append((g1, g2))
+    if not pairs:
+        # nothing collides (floating mode): keep the bits. With every geom's bits cleared and
+        # no pair, MuJoCo's mj_ray finds no geom at all (measured on 4.0.1), and the scenes
+        # aim pushes and the app picks links by ray
+        return
+    for g1, g2 in pairs:
+        _add_pair(spec, g1, g2)
     for g in geoms:
         g.contype = 0
         g.conaffinity = 0

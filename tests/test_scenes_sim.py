@@ -202,8 +202,11 @@ def test_link_frame_push_turns_with_the_link():
     assert pid in sim.pushes
 
 
-def test_ray_cast_hits_the_chest_surface():
-    sim = Simulation(SimConfig(robot="talos", sensors="none", settle=0.0))
+@pytest.mark.parametrize("mode", ["standing", "floating", "fixed"])
+def test_ray_cast_hits_the_chest_surface(mode):
+    # floating mode has nothing to collide with: its geoms keep their collision bits (with
+    # none and no explicit pair, MuJoCo's ray found no geom at all)
+    sim = Simulation(SimConfig(robot="talos", sensors="none", settle=0.0, mode=mode))
     sim.step()
     expected = sim.surface_point("torso_2_link", (-1.0, 0.0, 0.0))
     link, point = sim.ray_cast(expected + np.array([1.0, 0, 0]), (-1.0, 0.0, 0.0))
