@@ -31,6 +31,22 @@ def _check_report(md: str, doc: dict) -> int:
     return cells
 
 
+def _setup_errors(node, path="") -> list[str]:
+    """Every setup problem recorded anywhere in the experiments (a push that could not be
+    aimed leaves its event unscored, so a table would show '-' instead of failing)."""
+    found = []
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "setup_errors":
+                found += [f"{path}: {e}" for e in value]
+            else:
+                found += _setup_errors(value, f"{path}/{key}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            found += _setup_errors(value, f"{path}[{i}]")
+    return found
+
+
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("evaluation")
@@ -54,6 +70,11 @@ def test_quick_evaluation_writes_every_experiment(quick_report):
     for names in doc["plots"].values():
         for name in names:
             assert (out / "plots" / name).stat().st_size > 0
+    assert _setup_errors(doc["experiments"]) == []
+    # every time series has its event (the pulse was applied and scored)
+    for mode, run in doc["experiments"]["timeseries"].items():
+        for name, variant in run["variants"].items():
+            assert variant["detected_events"] == variant["n_events"] == 1, (mode, name)
 
 
 def test_quick_report_tables_equal_the_json(quick_report):
@@ -78,3 +99,4 @@ def test_committed_report_tables_equal_the_committed_json():
     doc = json.loads(json_path.read_text())
     assert not doc["meta"]["quick"], "the committed report must be a full run"
     assert _check_report(md_path.read_text(), doc) > 100
+    assert _setup_errors(doc["experiments"]) == []
