@@ -42,6 +42,7 @@ class SoakReport:
     rtf_median: float
     stream_hz_min: float
     client_scene_hz_median: float
+    client_scene_hz_pushed_median: float = 0.0
     rss_by_process_mb: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -64,8 +65,9 @@ class SoakReport:
             f"min {self.rtf_min:.2f}, median {self.rtf_median:.2f} (target >= 1, paced: "
             f">= {RTF_KEEPS_REAL_TIME})\n"
             f"stream: server draw rate min {self.stream_hz_min:.0f} Hz; client frames with scene "
-            f"changes median {self.client_scene_hz_median:.0f} Hz (a node is re-sent only when it "
-            "moved)\n"
+            f"changes median {self.client_scene_hz_median:.0f} Hz overall, "
+            f"{self.client_scene_hz_pushed_median:.0f} Hz while a push acts (a node is re-sent "
+            "only when it moved)\n"
             "memory by process (after warm-up -> end):\n"
             + "".join(
                 f"  {k}: {a:.0f} -> {b:.0f} MB\n" for k, (a, b) in self.rss_by_process_mb.items()
@@ -109,6 +111,7 @@ def run_soak(
         rtfs: list[float] = []
         streams: list[float] = []
         client_hz: list[float] = []
+        client_hz_pushed: list[float] = []
         t_begin = time.perf_counter()
         first = app.sim.latest()
         rss_start = None
@@ -124,6 +127,8 @@ def run_soak(
                 rtfs.append(f.rtf)
                 streams.append(app.stream_rate_hz())
                 client_hz.append(client.scene_rate_hz())
+                if f.pushes:  # the robot moves: every drawn frame should carry poses
+                    client_hz_pushed.append(client.scene_rate_hz(window_s=1.0))
                 rss = _rss_mb(pids)
                 peak = max(peak, rss)
                 if rss_start is None and now - t_begin >= warm:
@@ -171,6 +176,9 @@ def run_soak(
             rtf_median=float(np.median(rtfs)) if rtfs else 0.0,
             stream_hz_min=float(np.min(streams[2:] or streams)) if streams else 0.0,
             client_scene_hz_median=float(np.median(client_hz)) if client_hz else 0.0,
+            client_scene_hz_pushed_median=(
+                float(np.median(client_hz_pushed)) if client_hz_pushed else 0.0
+            ),
             rss_by_process_mb={k: (per_start[k], per_end[k]) for k in per_end},
         )
     finally:
