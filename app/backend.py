@@ -357,7 +357,11 @@ class SimBackend:
                 cfg = dataclasses.replace(cfg, known_contacts=feet)
             if self._est_overrides:
                 cfg = dataclasses.replace(cfg, **self._est_overrides)
-            self.estimator = estimator.Estimator(self.robot, cfg)
+            est = self.estimator
+            if est is not None and est.robot is self.robot and est.config == cfg:
+                est.reset()  # the same estimator started over: no rebuild, no memory churn
+            else:
+                self.estimator = estimator.Estimator(self.robot, cfg)
 
     @property
     def time(self) -> float:

@@ -439,6 +439,9 @@ class App:
                 if frame.generation != self._generation:
                     self._rebuild_scene(frame)
                 self.view.draw(frame)
+                # send this frame's updates now: left to viser's 1/60 s windows, updates of two
+                # frames drawn close together merge and a client sees fewer poses per second
+                self.server.flush()
                 with self._lock:
                     rec = self._recorder
                     if rec is not None:

@@ -337,6 +337,19 @@ class NoiseTracker:
         """Current thresholds of all signals (rows, segment forces, segment moments)."""
         return self._thr.copy()
 
+    def restore_nominal(self) -> None:
+        """Put the nominal thresholds back into the analyser (what it started with)."""
+        self._thr = self.nominal.copy()
+        self._write()
+
+    def _write(self) -> None:
+        nr, ns = len(self.rows_nominal), self._ns
+        thr = self._thr
+        self.a.iso.row_threshold[:] = thr[:nr]
+        if ns:
+            self.a.seg_force_threshold[:] = thr[nr : nr + ns]
+            self.a.seg_moment_threshold[:] = thr[nr + ns :]
+
     def _update_thresholds(self) -> None:
         # max(nominal, k * rms + |mean|) where adapting, the nominal value elsewhere (nominal
         # thresholds are positive, so a zero level leaves them)
@@ -348,7 +361,7 @@ class NoiseTracker:
         """Learn from one estimate's signals; then set the thresholds for the next sample."""
         if not est.valid or est.tau_residual is None:
             return
-        nr, ns = len(self.rows_nominal), self._ns
+        ns = self._ns
         if ns and est.segment_force_norm is not None:
             x = np.abs(
                 np.concatenate([est.tau_residual, est.segment_force_norm, est.segment_moment_norm])
@@ -369,11 +382,7 @@ class NoiseTracker:
             self.var += learn * (self.alpha_var * (dev * dev - self.var))
         self.samples += 1
         self._update_thresholds()
-        thr = self._thr
-        self.a.iso.row_threshold[:] = thr[:nr]
-        if ns:
-            self.a.seg_force_threshold[:] = thr[nr : nr + ns]
-            self.a.seg_moment_threshold[:] = thr[nr + ns :]
+        self._write()
 
 
 class Estimator:
@@ -417,7 +426,8 @@ class Estimator:
         )
 
     def reset(self) -> None:
-        """Restart the observer (e.g. after the robot was repositioned)."""
+        """Start over as a new estimator would (e.g. after the robot was repositioned):
+        observer, filters, delayed samples and adaptive thresholds."""
         self.observer.reset()
         self._prev = None
         self._lag_state = None
@@ -426,6 +436,7 @@ class Estimator:
         if self._held is not None:
             self._held.clear()
         if self.noise is not None:
+            self.noise.restore_nominal()
             self.noise = NoiseTracker(self._analyser, self.config)
 
     def _smooth(self, w: np.ndarray) -> np.ndarray:

@@ -49,3 +49,38 @@ def test_adaptive_thresholds_silence_noise_and_still_see_a_push(talos_paper):
     fixed = EstimatorConfig(known_contacts=feet, wrench_filter_time=0.005)
     false_alarms_fixed, _ = _run(talos_paper, fixed)
     assert false_alarms_fixed > 100  # the nominal thresholds alone drown in this noise
+
+
+def test_reset_starts_over_exactly_as_a_new_estimator(talos_paper):
+    # the app resets its estimator after a fall instead of building a new one
+    robot = talos_paper
+    feet = ("left_sole_link", "right_sole_link")
+    cfg = EstimatorConfig.noisy_sensors(known_contacts=feet, ft_delay=1, threshold_warmup=0.05)
+    rng = np.random.default_rng(3)
+    q0 = robot.standing_configuration()
+    q, tau, _, ft = static_standing(robot, q0)
+    stream = [
+        Measurement(
+            t=k * 1e-3,
+            q=q,
+            v=np.r_[np.zeros(6), rng.normal(0, 1e-3, robot.nj)],
+            tau=tau + rng.normal(0, 0.5, robot.nj),
+            ft=ft + rng.normal(0, 1.0, ft.shape),
+        )
+        for k in range(300)
+    ]
+    used = Estimator(robot, cfg)
+    for m in stream[::-1]:  # adapt its thresholds and fill its filters on other data
+        used.step(m)
+    assert np.any(
+        used._analyser.iso.row_threshold != Estimator(robot, cfg)._analyser.iso.row_threshold
+    )
+    used.reset()
+    fresh = Estimator(robot, cfg)
+    for m in stream:
+        a, b = used.step(m), fresh.step(m)
+        assert a.valid == b.valid and [c.link for c in a.contacts] == [c.link for c in b.contacts]
+        if a.valid:
+            np.testing.assert_array_equal(a.tau_residual, b.tau_residual)
+            np.testing.assert_array_equal(a.segment_wrench_world, b.segment_wrench_world)
+            np.testing.assert_array_equal(a.segment_active, b.segment_active)

@@ -106,3 +106,17 @@ def test_the_pipe_sender_keeps_the_newest_frame_every_message_and_the_robot_info
     ]
     assert got[0].robot_info.link_names == loop.robot.link_names and got[2].robot_info is None
     assert sender.dropped == 3
+
+
+def test_a_reset_restarts_the_same_estimator_instead_of_building_one(loop):
+    # building an estimator per reset grew the simulation process by ~50 MB after a fall
+    b = loop._backend
+    est = b.estimator
+    for _ in range(20):
+        loop._step_once()
+    loop.submit(rq.Reset())
+    loop._drain()
+    assert b.estimator is est and est.observer.samples <= 2  # started over (reset steps once)
+    for _ in range(5):
+        loop._step_once()
+    assert b.estimate is not None and b.estimate.valid
