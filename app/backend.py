@@ -358,7 +358,11 @@ class SimBackend:
             if self._est_overrides:
                 cfg = dataclasses.replace(cfg, **self._est_overrides)
             est = self.estimator
-            if est is not None and est.robot is self.robot and est.config == cfg:
+            try:
+                same = est is not None and est.robot is self.robot and est.config == cfg
+            except ValueError:  # array-valued settings do not compare: build a new one
+                same = False
+            if same:
                 est.reset()  # the same estimator started over: no rebuild, no memory churn
             else:
                 self.estimator = estimator.Estimator(self.robot, cfg)
