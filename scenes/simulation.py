@@ -70,7 +70,8 @@ class SimConfig:
         torque_limits: clamp the motor torques to the URDF effort limits (the measured torque
             is then the clamped one). Off by default: TALOS's reduced URDF limits its shoulders
             to 22 N m, which lets any firm push fold the arm.
-        balance: the CoP balance (pelvis shift) of the standing controller.
+        balance: the standing controller's balance (CoP shift plus hip strategy; see
+            ``scenes.controller``).
     """
 
     robot: str = "talos"
