@@ -31,6 +31,17 @@ from .sampling import SurfaceSampler
 from .synth import static_standing
 from .types import EstimatorConfig, Measurement
 
+# every figure, in print order (the JSON keys)
+FIGURES = (
+    "observer",
+    "compensation",
+    "detection",
+    "tick_no_contact",
+    "tick_one_contact",
+    "tick_manip",
+    "floor",
+)
+
 
 def _time(fn, samples: int, warmup: int = 50) -> dict:
     """Wall-clock median and p99 per call, and the median CPU time of this thread per call.
@@ -161,15 +172,7 @@ def main(argv=None) -> int:
         return 2
     print(f"robot {args.robot}, {args.samples} samples per figure (microseconds per call)")
     print(f"{'figure':<18}{'median':>10}{'p99':>10}{'cpu med':>10}{'x floor':>9}  notes")
-    for key in (
-        "observer",
-        "compensation",
-        "detection",
-        "tick_no_contact",
-        "tick_one_contact",
-        "tick_manip",
-        "floor",
-    ):
+    for key in FIGURES:
         r = res[key]
         ratio = f"{r['ratio_to_floor']:.1f}" if "ratio_to_floor" in r else ""
         note = ", ".join(r.get("contacts", []))

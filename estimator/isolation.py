@@ -885,12 +885,6 @@ def _about(w_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
     )
 
 
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
-
-
 def _skew(p: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
 

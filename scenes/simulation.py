@@ -168,15 +168,13 @@ class Simulation:
         self._xmat_base = d.xmat[b.base_body]
         self._zero3 = np.zeros(3)
         self._wrench6 = np.zeros(6)
-        is_robot = np.zeros(m.ngeom, dtype=bool)
-        is_robot[list(b.geom_link)] = True
-        self._geom_is_robot = is_robot
+        # per geom, as Python lists (read per contact in plain Python)
         self._geom_kind = [b.env_kind.get(g, "floor") for g in range(m.ngeom)]
-        self._geom_is_floor = np.array([k == "floor" for k in self._geom_kind], dtype=bool)
-        self._geom_is_event = ~(is_robot | self._geom_is_floor)  # tables, impactors
-        self._geom_robot_list = is_robot.tolist()
-        self._geom_floor_list = self._geom_is_floor.tolist()
-        self._geom_event_list = self._geom_is_event.tolist()
+        self._geom_robot_list = [g in b.geom_link for g in range(m.ngeom)]
+        self._geom_floor_list = [k == "floor" for k in self._geom_kind]
+        self._geom_event_list = [  # tables, impactors
+            not (r or f) for r, f in zip(self._geom_robot_list, self._geom_floor_list, strict=True)
+        ]
         self._geom_name = [m.geom(g).name for g in range(m.ngeom)]
         self._link_names = tuple(b.body)
         self._link_bodies = np.array(list(b.body.values()), dtype=np.intp)
