@@ -171,25 +171,34 @@ class NoiseConfig:
 
 
 class NoiseModel:
-    """Applies a ``NoiseConfig`` to a stream of clean measurements (stateful: delay buffers)."""
+    """Applies a ``NoiseConfig`` to a stream of clean measurements (stateful: delay buffers).
+
+    The Gaussian draws of ``BLOCK`` ticks are made at once, in the order one draw per channel
+    part and tick would take them (q, v, tau, ft; row-major within a part), and spread into a
+    per-element noise array per channel (zero where a part has no noise), beside a per-element
+    bias array: a tick costs one or two additions per channel and gives the same values as
+    adding bias and noise part by part.
+    """
 
     CHANNELS = ("q", "v", "tau", "ft")
+    BLOCK = 500  # [ticks] Gaussian draws made at once
 
     def __init__(self, config: NoiseConfig) -> None:
         self.config = config
         self.rng = np.random.default_rng(config.seed)
         self.buffers: dict[str, deque[np.ndarray]] = {}
-        # per channel: the active parts, each with its delay buffer (None without delay), and
-        # whether one part covers the whole value (the config is frozen)
-        self._plan: dict[str, tuple[list, bool]] = {}
+        # per channel: the active parts (index, noise, delay buffer or None); the config is frozen
+        self._plan: dict[str, list] = {}
         for channel in self.CHANNELS:
             plan = []
             for key, idx, cfg in self._parts(channel):
                 if cfg.active:
                     buf = self.buffers.setdefault(key, deque(maxlen=max(cfg.delay, 0) + 1))
                     plan.append((idx, cfg, buf if cfg.delay > 0 else None))
-            whole = len(plan) == 1 and plan[0][0] is Ellipsis
-            self._plan[channel] = (plan, whole)
+            self._plan[channel] = plan
+        self._layout: list | None = None  # per channel, from the first tick's shapes
+        self._width = 0  # Gaussian draws per tick
+        self._row = self.BLOCK  # next row of the drawn block
 
     def _parts(self, channel: str):
         """(buffer key, index into the flat value, ChannelNoise) of each part of a channel."""
@@ -203,43 +212,96 @@ class NoiseModel:
             ]
         return [(channel, np.s_[...], getattr(c, channel))]
 
-    def apply(self, channel: str, clean: np.ndarray | None) -> np.ndarray | None:
-        """Corrupted copy of one channel's clean value (call once per tick per channel)."""
-        if clean is None:
-            return None
-        entry = self._plan.get(channel)
-        if entry is None:
-            self._parts(channel)  # raises for an unknown channel
-            entry = ([], False)
-        plan, whole = entry
-        out = None if whole else np.array(clean, dtype=float)
-        for idx, cfg, buf in plan:
-            x = np.array(clean[idx], dtype=float)
-            if buf is not None:  # delayed: the value of ``delay`` ticks ago
-                buf.append(x)
-                x = buf[0].copy()
-            if channel == "q":
+    def _build_layout(self, values) -> None:
+        """Per channel: the delayed parts (a deque when the whole value is delayed), the bias
+        array (q: none, its bias goes with the noise), the parts' draw columns, and the slots
+        of the drawn noise (and, for q, the base rotation vectors)."""
+        layout, col = [], 0
+        for channel, clean in zip(self.CHANNELS, values, strict=True):
+            plan = self._plan[channel]
+            if clean is None or not plan:
+                layout.append(None)
+                continue
+            shape = np.shape(clean)
+            bias = np.zeros(shape)
+            delayed: list | deque = [(idx, buf) for idx, _, buf in plan if buf is not None]
+            if len(delayed) == 1 and delayed[0][0] is Ellipsis:
+                delayed = delayed[0][1]
+            draws = []  # (index, noise, first column, end column)
+            for idx, cfg, _ in plan:
+                if channel == "q":  # p, quaternion (3 rotation-vector draws), joints
+                    if cfg.std:
+                        draws.append((idx, cfg, col, col + shape[0] - 1))
+                        col += shape[0] - 1
+                    continue
+                bias[idx] = cfg.bias
                 if cfg.std:
-                    noise = cfg.std * self.rng.standard_normal(x.shape[0] - 1)
-                    if cfg.bias:
-                        x[:3] += cfg.bias + noise[:3]
-                        x[7:] += cfg.bias + noise[6:]
-                    else:
-                        x[:3] += noise[:3]
-                        x[7:] += noise[6:]
-                    x[3:7] = _perturb_quat_xyzw(x[3:7], noise[3:6])
-                elif cfg.bias:
-                    x[:3] += cfg.bias
-                    x[7:] += cfg.bias
-            else:
-                if cfg.bias:
-                    x += cfg.bias
-                if cfg.std:
-                    x += cfg.std * self.rng.standard_normal(x.shape)
-            if whole:
-                return x
-            out[idx] = x
-        return out
+                    n = bias[idx].size
+                    draws.append((idx, cfg, col, col + n))
+                    col += n
+            q_bias = plan[0][1].bias if channel == "q" and not draws else 0.0
+            if q_bias:  # q without noise: the bias on p and joints alone
+                bias[:3] = bias[7:] = q_bias
+            has_bias = bool(bias.any())
+            layout.append([shape, delayed, bias if has_bias else None, draws, None, None])
+        self._layout = layout
+        self._width = col
+
+    def _draw_block(self) -> None:
+        """The next ``BLOCK`` ticks' noise per channel element: std * N(0, 1) (q: + bias)."""
+        n = self.BLOCK
+        z = self.rng.standard_normal((n, self._width))
+        for channel, entry in zip(self.CHANNELS, self._layout, strict=True):
+            if entry is None or not entry[3]:
+                continue
+            shape = entry[0]
+            noise = np.zeros((n, *shape))
+            for idx, cfg, a, b in entry[3]:
+                part = z[:, a:b] * cfg.std
+                if channel == "q":  # bias + noise on p and joints, the rotation vector apart
+                    pos, joints = part[:, :3], part[:, 6:]
+                    noise[:, :3] = pos + cfg.bias if cfg.bias else pos
+                    noise[:, 7:] = joints + cfg.bias if cfg.bias else joints
+                    entry[5] = part[:, 3:6].copy()
+                else:
+                    lead = (slice(None), *(idx if isinstance(idx, tuple) else (idx,)))
+                    noise[lead] = part.reshape(noise[lead].shape)
+            entry[4] = noise
+        self._row = 0
+
+    def apply_all(self, q, v, tau, ft) -> tuple:
+        """Corrupted values of one tick's q, v, tau, ft (ft may be None): new arrays, or the
+        clean one itself for a channel without noise. Call once per tick."""
+        values = (q, v, tau, ft)
+        if self._layout is None:
+            self._build_layout(values)
+        if self._row >= self.BLOCK:
+            self._draw_block()
+        k = self._row
+        self._row = k + 1
+        out = []
+        for clean, entry in zip(values, self._layout, strict=True):
+            if entry is None:
+                out.append(clean)
+                continue
+            _, delayed, bias, _, noise, rotvec = entry
+            x = clean
+            if isinstance(delayed, deque):  # the whole value of ``delay`` ticks ago
+                delayed.append(np.array(clean, dtype=float))
+                x = delayed[0]
+            elif delayed:  # some parts delayed
+                x = np.array(clean, dtype=float)
+                for idx, buf in delayed:
+                    buf.append(x[idx].copy())
+                    x[idx] = buf[0]
+            if bias is not None:
+                x = x + bias
+            if noise is not None:
+                x = x + noise[k]
+            if rotvec is not None:
+                x[3:7] = _perturb_quat_xyzw(x[3:7], rotvec[k])
+            out.append(x)
+        return tuple(out)
 
 
 def _perturb_quat_xyzw(q_xyzw: np.ndarray, rotvec: np.ndarray) -> np.ndarray:

@@ -460,13 +460,7 @@ class Simulation:
         ft_out = ft if ft.shape[0] else None
         if noise and self._noise_active:
             if self._noise_cache is None:
-                nm = self._noise
-                self._noise_cache = (
-                    nm.apply("q", q),
-                    nm.apply("v", v),
-                    nm.apply("tau", tau),
-                    nm.apply("ft", ft_out),
-                )
+                self._noise_cache = self._noise.apply_all(q, v, tau, ft_out)
             q, v, tau, ft_out = self._noise_cache
         return self._Measurement(
             t=t,

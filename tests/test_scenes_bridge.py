@@ -154,3 +154,35 @@ def test_custom_sensor_with_offset_placement_reads_in_its_own_frame():
         expected = s.placement_joint.actInv(data.f[s.joint_id]).vector
         np.testing.assert_allclose(m0.ft[s.index], expected, atol=1e-6 * np.abs(expected).max())
     assert np.abs(m0.ft[0]).max() > 10.0
+
+
+def test_noise_drawn_in_blocks_equals_one_draw_per_channel_and_tick():
+    from scenes.bridge import ChannelNoise, NoiseConfig, NoiseModel
+
+    cfg = NoiseConfig(
+        v=ChannelNoise(std=1e-3),
+        tau=ChannelNoise(std=0.1, bias=0.5),
+        ft_force=ChannelNoise(std=1.0),
+        ft_torque=ChannelNoise(bias=0.2, delay=1),
+        seed=11,
+    )
+    model = NoiseModel(cfg)
+    rng = np.random.default_rng(11)
+    data = np.random.default_rng(0)
+    nq, nv, nj, s = 9, 8, 2, 3
+    prev_ft = None
+    for _ in range(NoiseModel.BLOCK + 40):  # across a block boundary
+        q = data.standard_normal(nq)
+        v, tau, ft = (
+            data.standard_normal(nv),
+            data.standard_normal(nj),
+            data.standard_normal((s, 6)),
+        )
+        got = model.apply_all(q, v, tau, ft)
+        np.testing.assert_array_equal(got[0], q)
+        np.testing.assert_array_equal(got[1], v + 1e-3 * rng.standard_normal(nv))
+        np.testing.assert_array_equal(got[2], (tau + 0.5) + 0.1 * rng.standard_normal(nj))
+        np.testing.assert_array_equal(got[3][:, :3], ft[:, :3] + 1.0 * rng.standard_normal((s, 3)))
+        torque = (prev_ft if prev_ft is not None else ft)[:, 3:] + 0.2
+        np.testing.assert_array_equal(got[3][:, 3:], torque)
+        prev_ft = ft
