@@ -78,11 +78,10 @@ def velocity_change(
     # R_prev^T (R_now v_now - R_prev v_prev) = (R_prev^T R_now) v_now - v_prev
     l0, l1, l2 = _rotate_relative(q_prev[3:7], q[3:7], v[:3])
     x, y, z, wx, wy, wz = v_prev[:6].tolist()
-    a[:3] = (
-        (l0 - x) / dt - (wy * z - wz * y),
-        (l1 - y) / dt - (wz * x - wx * z),
-        (l2 - z) / dt - (wx * y - wy * x),
-    )
+    # element writes: cheaper than converting a tuple
+    a[0] = (l0 - x) / dt - (wy * z - wz * y)
+    a[1] = (l1 - y) / dt - (wz * x - wx * z)
+    a[2] = (l2 - z) / dt - (wx * y - wy * x)
     return a
 
 
@@ -307,11 +306,13 @@ class SensorJointModel:
         self._v = np.zeros(split.nv)
         self._a = np.zeros(split.nv)
         cols = np.array([split.idx_vs[sid] for sid in ids], dtype=int)[:, None]
-        # per sensor: its six columns, and its rows in (moment, force) order: the motion action
-        # matrix applied to (m, f) in the sensor frame gives (m, f) about the world origin
-        self._cols = (cols + np.arange(6)).reshape(-1)
-        self._rows_mf = (cols + np.array([3, 4, 5, 0, 1, 2])).reshape(-1)
-        self._ft_mf = (6 * np.arange(self.n)[:, None] + np.array([3, 4, 5, 0, 1, 2])).reshape(-1)
+        # The world Jacobian's six columns of sensor s are the motion action matrix X_s of the
+        # sensor frame, rows and columns (linear, angular). Taken with both halves swapped they
+        # are the force action matrix [[R, 0], [skew(p) R, R]] acting on (force, moment), the
+        # sensor joint's rows' order: no reordering of wrenches.
+        self._swap = np.array([3, 4, 5, 0, 1, 2])
+        self._cols_swapped = (cols + self._swap).reshape(-1)
+        self._rows = (cols + np.arange(6)).reshape(-1)  # sensor joints' rows: (force, moment)
         self._tau = None
 
     def rnea(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -331,12 +332,13 @@ class SensorJointModel:
 
         Returns:
             (S, 6) wrenches (force, moment about the world origin; world axes) [N, N m], and
-            the (S, 6, 6) motion action matrices of the sensor frames ``[[R, skew(p) R],
-            [0, R]]`` (p: sensor origin, world).
+            the (S, 6, 6) force action matrices of the sensor frames ``[[R, 0], [skew(p) R,
+            R]]`` (sensor frame to world; p: sensor origin, world; a view).
         """
         n = self.n
         pin.computeJointJacobians(self.model, self.data, self._q)
-        x_motion = self.data.J.take(self._cols, 1).reshape(6, n, 6).transpose(1, 0, 2)
-        local_mf = self._tau.take(self._rows_mf) - ft.reshape(-1).take(self._ft_mf)
-        world_mf = (x_motion @ local_mf.reshape(n, 6, 1)).reshape(-1)
-        return world_mf.take(self._ft_mf).reshape(n, 6), x_motion
+        x_force = (
+            self.data.J.take(self._cols_swapped, 1).take(self._swap, 0).reshape(6, n, 6)
+        ).transpose(1, 0, 2)
+        local = self._tau.take(self._rows) - ft.reshape(-1)
+        return (x_force @ local.reshape(n, 6, 1)).reshape(n, 6), x_force

@@ -799,7 +799,7 @@ class Isolator:
     def known_contact(self, sensor_name: str, known: _Candidate, wrench_origin: np.ndarray):
         """A known end effector's contact: the segment wrench about its contact point."""
         jid, point_joint = self.known_points[known.link]
-        p = self.poses()[jid].act(point_joint)
+        p = self.data.oMi[jid].act(point_joint)  # one placement: no list of all of them
         return ContactEstimate(
             link=known.link,
             point_world=p,

@@ -100,7 +100,7 @@ class _Analyser:
     def detect_segments(self, wrench_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per segment: (S, 2) norms of force [N] and moment about the sensor [N m], and (S,)
         over threshold."""
-        norms = np.sqrt((wrench_sensor * wrench_sensor).reshape(-1, 2, 3).sum(2))
+        norms = np.sqrt(np.add.reduce((wrench_sensor * wrench_sensor).reshape(-1, 2, 3), 2))
         over = norms > self.seg_threshold
         return norms, over[:, 0] | over[:, 1]
 
@@ -135,8 +135,8 @@ class _Analyser:
                 )
             if not dynamics_ready:
                 self.split.rnea(q, v, qdd)
-            # subtree wrenches about the world origin and the sensor frames' motion action
-            # matrices (S, 6, 6): [[R, skew(p) R], [0, R]]
+            # subtree wrenches about the world origin and the sensor frames' force action
+            # matrices (S, 6, 6): [[R, 0], [skew(p) R, R]]
             w_d, x_sensor = self.split.external_subtree_world(ft)
             n_s = self.n_sensors
             rot = x_sensor[:, :3, :3]
@@ -148,11 +148,11 @@ class _Analyser:
             w_seg = seg_matrix @ w_d  # world origin
             # generalized force of the top sensors' wrenches: column k of the world Jacobian
             # against the wrench of the top sensor whose body k moves
-            tau_res = tau_ext - (iso.data.J * (self.top_mix @ w_d_lag).T).sum(0)
+            tau_res = tau_ext - np.add.reduce(iso.data.J * (self.top_mix @ w_d_lag).T, 0)
             # moment about the sensor origin p: p x f = (skew(p) R) R^T f
             seg_local = w_seg.copy()
             seg_local[:, 3:] -= (
-                x_sensor[:, :3, 3:] @ (rot.transpose(0, 2, 1) @ w_seg[:, :3].reshape(n_s, 3, 1))
+                x_sensor[:, 3:, :3] @ (rot.transpose(0, 2, 1) @ w_seg[:, :3].reshape(n_s, 3, 1))
             ).reshape(n_s, 3)
             norms, on_all = self.detect_segments(seg_local)
             w_seg_lag = None
@@ -418,6 +418,7 @@ class Estimator:
         self._buffers = (np.zeros(n_buf), np.zeros(n_buf))
         cuts = np.cumsum([robot.nq, robot.nv, robot.nv])
         self._views = tuple(tuple(np.split(b, cuts)) for b in self._buffers)
+        self._ft_views = tuple(v[3].reshape(-1, 6) for v in self._views)
         self._current = 0
         self._ones = np.ones(n_buf)
         self._held = deque() if self.config.ft_delay > 0 else None
@@ -485,14 +486,14 @@ class Estimator:
         # the sample is copied into one of two buffers: the observer keeps the previous
         # sample's arrays without copying, and the other buffer holds them until the next one
         buf = self._buffers[self._current]
-        q, v, tau_full, ft_flat = self._views[self._current]
+        q, v, tau_full, _ = self._views[self._current]
         q[:] = q_in
         v[:] = v_in
         tau_full[6:] = tau_in
         ft = None
         if ft_in is not None:
-            ft_flat[:] = ft_in.reshape(-1)
-            ft = ft_flat.reshape(ft_in.shape)
+            ft = self._ft_views[self._current]
+            ft[:] = ft_in
         quat = q[3:7]
         if not (
             math.isfinite(t) and math.isfinite(buf @ self._ones) and abs(quat @ quat - 1.0) < 2e-3
@@ -503,7 +504,8 @@ class Estimator:
                 message="non-finite or non-normalised measurement; sample skipped",
             )
         self._current ^= 1  # accepted: the next sample goes into the other buffer
-        r = self.observer.update(t, q, v, tau_full, owned=True).copy()
+        # a new array each sample (the observer never writes into the one it returned)
+        r = self.observer.update(t, q, v, tau_full, owned=True)
         if self.config.acceleration == "observer":
             qdd = pin.aba(self._model, self._aba_data, q, v, tau_full + r)
             est = self._analyser.analyse(

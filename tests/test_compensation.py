@@ -89,4 +89,11 @@ def test_sensor_joint_model_gives_the_dynamics_and_the_compensated_wrenches(talo
                 scale = max(1.0, np.abs(truth).max())
                 assert np.abs(w_world[s.index] - truth).max() / scale <= 1e-9, s.name
                 frame = plain.oMi[s.joint_id] * s.placement_joint
-                assert np.abs(x_sensor[s.index] - frame.toActionMatrix()).max() <= 1e-9
+                force_action = frame.toActionMatrix()  # motion action on (linear, angular)
+                force_action = np.block(
+                    [
+                        [force_action[:3, :3], np.zeros((3, 3))],
+                        [force_action[:3, 3:], force_action[3:, 3:]],
+                    ]
+                )  # [[R, 0], [skew(p) R, R]] on (force, moment)
+                assert np.abs(x_sensor[s.index] - force_action).max() <= 1e-9
