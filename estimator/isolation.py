@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 from itertools import compress
 
+import eigenpy
 import numpy as np
 import pinocchio as pin
 
@@ -890,6 +891,17 @@ def _skew(p: np.ndarray) -> np.ndarray:
 
 
 _GRAM_MIN_TOL = 1e-6  # relative rank tolerances below this need the SVD of a itself
+_SUCCESS = eigenpy.ComputationInfo.Success
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    """The (n, n) identity, made once per size (read-only)."""
+    eye = _EYES.get(n)
+    if eye is None:
+        eye = _EYES[n] = np.eye(n)
+        eye.flags.writeable = False
+    return eye
 
 
 def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
@@ -900,30 +912,36 @@ def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
     the null space) and the singular values, largest first; vt and s are None when the rank
     is certified full without them.
 
-    For tolerances of at least 1e-6 the eigen-decomposition of the small Gram matrix a^T a
-    gives the same rank and null space at about half the cost of an SVD (its eigenvalues are
-    exact to ~1e-16 of the largest, so singular value ratios down to ~1e-8 are resolved); the
-    solution then carries a relative error of about cond(a)^2 * 1e-16 <= 1e-10. Tighter
-    tolerances (exact data, the ideal analysis) use the SVD of a.
+    For tolerances of at least 1e-6 the small Gram matrix g = a^T a does the work. Usually its
+    Cholesky factor certifies full rank: sigma_min(a)^2 >= 1 / trace(g^-1) and sigma_max(a)^2
+    <= trace(g), so sigma_min / sigma_max > rel_tol when rel_tol^2 trace(g) trace(g^-1) < 1;
+    then x = g^-1 a^T b. Otherwise its eigen-decomposition gives the same rank and null space as
+    an SVD of a (eigenvalues exact to ~1e-16 of the largest, so singular value ratios down to
+    ~1e-8 are resolved); the solution carries a relative error of about cond(a)^2 * 1e-16 <=
+    1e-10. Both decompositions are Eigen's, through eigenpy (Pinocchio's binding layer): on
+    6-30 unknowns they cost a third of numpy.linalg's per call. Tighter tolerances (exact
+    data, the ideal analysis) use the SVD of a.
     """
     if rel_tol >= _GRAM_MIN_TOL:
         g = a.T @ a
         n = g.shape[0]
-        try:
-            g_inv = np.linalg.inv(g) if n else None
-        except np.linalg.LinAlgError:
-            g_inv = None
-        if g_inv is not None:
-            # full rank for certain when sigma_min / sigma_max > rel_tol, with the bounds
-            # sigma_min(a)^2 >= 1 / trace(g^-1) and sigma_max(a)^2 <= trace(g) (the usual case:
-            # an inverse costs a fraction of an eigen-decomposition of the same small matrix)
-            tr_inv = float(g_inv.trace())
-            if tr_inv > 0.0 and rel_tol * rel_tol * tr_inv * float(g.trace()) < 1.0:
+        if n == 0:
+            return np.zeros(0), 0, None, None
+        eye = _eye(n)
+        llt = eigenpy.LLT(g)
+        if llt.info() == _SUCCESS:
+            g_inv = llt.solve(eye)
+            # traces as dot products with the flattened identity
+            tr_inv = float(g_inv.reshape(-1) @ eye.reshape(-1))
+            if (
+                tr_inv > 0.0
+                and rel_tol * rel_tol * tr_inv * float(g.reshape(-1) @ eye.reshape(-1)) < 1.0
+            ):
                 return g_inv @ (a.T @ b), n, None, None
-        lam, v = np.linalg.eigh(g)
-        lam, v = lam[::-1], v[:, ::-1]  # largest first
+        es = eigenpy.SelfAdjointEigenSolver(g)
+        lam, v = es.eigenvalues()[::-1], es.eigenvectors()[:, ::-1]  # largest first
         s = np.sqrt(np.maximum(lam, 0.0))
-        rank = int(np.count_nonzero(s > rel_tol * s[0])) if s.size else 0
+        rank = int(np.count_nonzero(s > rel_tol * s[0]))
         vr = v[:, :rank]
         x = vr @ ((vr.T @ (a.T @ b)) / lam[:rank])
         return x, rank, v.T, s

@@ -240,23 +240,26 @@ class _Analyser:
                 jt = [iso._unisolated(_root_candidate(robot), tau_res[:6] * np.nan, "ft", "root")]
                 msg = "contact on a part no F/T sensor sees (use method 'auto' or 'jt')"
         contacts.extend(jt)
-        unisolated = [c for c in contacts if not c.isolated]
-        notes = [m for m in (msg, *seg_msgs) if m]
-        for c in unisolated:
-            if c.segment != "root" and c.kind == "unisolated":
-                notes.append(f"segment {c.segment}: the line of action meets no surface")
+        notes = [msg, *seg_msgs] if msg else seg_msgs  # (segment messages are never empty)
         joint_active = over[6:]
         on = (joint_active @ self.row_chain_matrix).tolist()  # (boolean: any row of the chain)
         chain_of = self.chain_index_list
+        links = []
+        unisolated = False
         for c in contacts:
             on[chain_of[c.body_joint]] = True
+            links.append(c.link)
+            if not c.isolated:
+                unisolated = True
+                if c.segment != "root" and c.kind == "unisolated":
+                    notes.append(f"segment {c.segment}: the line of action meets no surface")
         return Estimate(
             t=t,
             detected=bool(contacts),
             contacts=contacts,
-            detected_links=[c.link for c in contacts],
+            detected_links=links,
             rank_deficit=rd + seg_rd,
-            ambiguous=amb or seg_amb or bool(unisolated),
+            ambiguous=amb or seg_amb or unisolated,
             tau_ext=tau_ext,
             tau_residual=tau_res,
             joint_active=joint_active,
@@ -411,6 +414,8 @@ class Estimator:
             # wrench: run once, used by both
             self.observer.inverse_dynamics = split.rnea
         self._prev: Measurement | None = None
+        self._k_dt = self.config.observer_gain * self.config.dt
+        self._lag_previous = self.config.acceleration == "observer"
         self._lag_state = None
         self._lag_prev = None
         self._smooth_state = None
@@ -451,11 +456,11 @@ class Estimator:
 
     def _lag(self, w: np.ndarray) -> np.ndarray:
         """The observer's discrete filter applied to the (S, 6) F/T subtree wrenches."""
-        k_dt = self.config.observer_gain * self.config.dt
+        k_dt = self._k_dt
         if self._lag_state is None:
             self._lag_state = np.zeros_like(w)
             self._lag_prev = np.zeros_like(w)
-        if self.config.acceleration == "observer":
+        if self._lag_previous:
             # r_k filters tau_ext up to sample k-1: use the previous sample's wrenches
             self._lag_state = self._lag_state + k_dt * (self._lag_prev - self._lag_state)
             self._lag_prev = w.copy()
