@@ -249,7 +249,7 @@ class Isolator:
 
     def base_active(self, tau: np.ndarray) -> bool:
         """Whether the base's external wrench exceeds its threshold."""
-        return bool(np.any(np.abs(tau[:6]) > self.base_threshold))
+        return any((np.abs(tau[:6]) > self.base_threshold).tolist())
 
     # ------------------------------------------------------------------ geometry
     def intersect(self, x0: np.ndarray, d: np.ndarray, piece_ids, accept=None) -> tuple[float, int]:
@@ -478,7 +478,7 @@ class Isolator:
                 break
             fit, cands = best
             # other bodies that explain the data about as well with a pushing force
-            floor = 2.0 * fit.score[3] + 0.05 * float(np.linalg.norm(thr_rows))
+            floor = 2.0 * fit.score[3] + 0.05 * math.sqrt(thr_rows @ thr_rows)
             explaining = sum(
                 1
                 for f in fits
@@ -591,10 +591,10 @@ class Isolator:
             if c.joint not in jac:
                 jac[c.joint] = self.jacobian_world(c.joint)
             blocks.append(jac[c.joint][:, rows])
-        a = np.vstack(blocks).T
+        a = (np.concatenate(blocks) if len(blocks) > 1 else blocks[0]).T
         w, rank, vt, s = _lstsq_rank(a, tau_rows, self.config.rank_tolerance)
         resid = tau_rows - a @ w
-        over = int(np.sum(np.abs(resid) > thr_rows))
+        over = int(np.count_nonzero(np.abs(resid) > thr_rows))
         pure = 0.0
         for k, c in enumerate(cands):
             if c.kind != "free":
@@ -603,7 +603,7 @@ class Isolator:
             fn2 = float(f @ f)
             pure += abs(float(f @ m)) / fn2 if fn2 > 1e-12 else 1.0
         deficit = 6 * len(cands) - rank
-        score = (over, deficit > 0, pure, float(np.linalg.norm(resid)))
+        score = (over, deficit > 0, pure, math.sqrt(resid @ resid))
         return _Fit(w=w, rank=rank, vt=vt, s=s, resid=resid, over=over, score=score)
 
     def rank_deficit(self, q: np.ndarray, joints, rows: np.ndarray | None = None) -> int:
@@ -746,7 +746,7 @@ class Isolator:
                 sizes.append(6)
         if not cols:
             return
-        a = np.hstack(cols)
+        a = np.concatenate(cols, axis=1)
         sol = _lstsq_rank(a, tau[rows], self.config.rank_tolerance)[0]
         k = 0
         for c, n in zip(contacts, sizes, strict=True):
