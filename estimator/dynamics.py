@@ -138,7 +138,11 @@ class MomentumObserver:
         a = velocity_change(self._q, self._v, q, v, dt)
         ma_plus_n = self.inverse_dynamics(self._q, self._v, a)
         r = self.r
-        self.r = r + min(self.gain * dt, 1.0) * (ma_plus_n - self._tau - r)
+        d = ma_plus_n - self._tau  # r + K_O dt (M a + n - tau - r), built in one new array
+        d -= r
+        d *= min(self.gain * dt, 1.0)
+        d += r
+        self.r = d
         self.last_acceleration = a
         self._q, self._v, self._tau, self._t = q, v, tau_full, t
         self.samples += 1
@@ -322,7 +326,7 @@ class SensorJointModel:
         self._v[self._v_rows] = v
         self._a[self._v_rows] = a
         self._tau = pin.rnea(self.model, self.data, self._q, self._v, self._a)
-        return self._tau.take(self._v_rows)
+        return self._tau[self._v_rows]
 
     def external_subtree_world(self, ft: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """External wrench on each sensor's subtree at the configuration of the last ``rnea``.
@@ -340,5 +344,5 @@ class SensorJointModel:
         x_force = (
             self.data.J.take(self._cols_swapped, 1).take(self._swap, 0).reshape(6, n, 6)
         ).transpose(1, 0, 2)
-        local = self._tau.take(self._rows) - ft.reshape(-1)
+        local = self._tau[self._rows] - ft.reshape(-1)
         return (x_force @ local.reshape(n, 6, 1)).reshape(n, 6), x_force

@@ -60,6 +60,7 @@ class Isolator:
         self.model = robot.model
         self.data = robot.model.createData()
         self._jac_cache: dict[int, np.ndarray] = {}
+        self._quiet_paths: dict[tuple[int, int], np.ndarray] = {}  # rows between two bodies
         self._poses: list | None = None
         model = self.model
         nj = robot.nj
@@ -211,8 +212,8 @@ class Isolator:
         pred = w_seg_origin @ self.jacobian_world(body_joint)
         for joint, w in children:
             pred += w @ self.jacobian_world(joint)
-        err = np.abs(tau_ext.take(idx) - pred.take(idx))
-        return bool((err <= self.row_threshold.take(idx)).all())
+        err = np.abs(tau_ext[idx] - pred[idx])
+        return not any((err > self.row_threshold[idx]).tolist())
 
     def jacobian_world(self, joint: int) -> np.ndarray:
         """(6, nv) Jacobian of the body's spatial velocity at the world origin.
@@ -315,7 +316,9 @@ class Isolator:
             if da < -_PARALLEL:
                 lam = float(offsets[a] - na @ origin) / da
                 if b < 0:
-                    if (normals @ (origin + lam * direction) <= offsets_slack).all():
+                    # (every half-space holds at the entry point; a ufunc reduction, not the
+                    # slower ndarray.all wrapper)
+                    if np.maximum.reduce(normals @ (origin + lam * direction) - offsets_slack) <= 0:
                         return lam
                 else:
                     nb = normals[b]
@@ -350,15 +353,18 @@ class Isolator:
         """
         if body == candidate:
             return True
-        path = []
-        j = body
-        while j != candidate and j > 0:
-            path.append(self.vidx[j])
-            j = int(self.parents[j])
-        if not path:
+        path = self._quiet_paths.get((candidate, body))
+        if path is None:
+            rows = []
+            j = body
+            while j != candidate and j > 0:
+                rows.append(self.vidx[j])
+                j = int(self.parents[j])
+            path = self._quiet_paths[(candidate, body)] = np.array(rows, dtype=int)
+        if not path.size:
             return True
         pred = self.jacobian_world(body)[:, path].T @ wrench_origin
-        return bool(np.all(np.abs(pred - tau[path]) <= self.row_threshold[path]))
+        return not any((np.abs(pred - tau[path]) > self.row_threshold[path]).tolist())
 
     def pieces_in_subtree(self, joint: int, allowed: set[str] | None) -> list[int]:
         """Pieces of the body and every body beyond it (optionally limited to some links)."""

@@ -61,6 +61,7 @@ class _Analyser:
         self.config = config
         self.iso = Isolator(robot, config)
         self.comp = LoadCompensator(robot, gravity=config.gravity) if robot.sensors else None
+        self.seg_matrix = self.comp.segment_matrix if self.comp else None
         self.split = SensorJointModel(robot, gravity=config.gravity) if robot.sensors else None
         self.use_ft = config.method in ("ft", "auto") and bool(robot.sensors)
         self.sensor_joints = [s.joint_id for s in robot.sensors]
@@ -144,7 +145,7 @@ class _Analyser:
             w_d_lag = w_d if lag is None else lag(w_d)
             if smooth is not None:
                 w_d = smooth(w_d)
-            seg_matrix = self.comp.segment_matrix
+            seg_matrix = self.seg_matrix
             w_seg = seg_matrix @ w_d  # world origin
             # generalized force of the top sensors' wrenches: column k of the world Jacobian
             # against the wrench of the top sensor whose body k moves
@@ -424,6 +425,8 @@ class Estimator:
         cuts = np.cumsum([robot.nq, robot.nv, robot.nv])
         self._views = tuple(tuple(np.split(b, cuts)) for b in self._buffers)
         self._ft_views = tuple(v[3].reshape(-1, 6) for v in self._views)
+        self._shapes = ((robot.nq,), (robot.nv,), (robot.nj,))
+        self._ft_shape = (len(robot.sensors), 6)
         self._current = 0
         self._ones = np.ones(n_buf)
         self._held = deque() if self.config.ft_delay > 0 else None
@@ -477,10 +480,20 @@ class Estimator:
                 state for the next sample.
         """
         robot = self.robot
-        q_in = _as_vector("q", m.q, robot.nq)
-        v_in = _as_vector("v", m.v, robot.nv)
-        tau_in = _as_vector("tau", m.tau, robot.nj)
-        ft_in = _as_ft(robot, m.ft)
+        q_in = np.asarray(m.q, dtype=float)
+        v_in = np.asarray(m.v, dtype=float)
+        tau_in = np.asarray(m.tau, dtype=float)
+        ft_in = m.ft
+        if ft_in is not None:
+            ft_in = np.asarray(ft_in, dtype=float)
+        if (q_in.shape, v_in.shape, tau_in.shape) != self._shapes or (
+            ft_in is not None and ft_in.shape != self._ft_shape
+        ):
+            # (the checks name the first wrong shape)
+            _as_vector("q", q_in, robot.nq)
+            _as_vector("v", v_in, robot.nv)
+            _as_vector("tau", tau_in, robot.nj)
+            _as_ft(robot, ft_in)
         t = float(m.t)
         if self._held is not None:
             # F/T readings lag: pair them with the joint samples of the same instant
