@@ -74,7 +74,8 @@ def velocity_change(
     The base's linear velocity is differenced in the world frame, then expressed in the base
     frame of the earlier sample with the transport term ``-omega x v_lin``.
     """
-    a = (v - v_prev) / dt
+    a = v - v_prev
+    a /= dt
     # R_prev^T (R_now v_now - R_prev v_prev) = (R_prev^T R_now) v_now - v_prev
     l0, l1, l2 = _rotate_relative(q_prev[3:7], q[3:7], v[:3])
     x, y, z, wx, wy, wz = v_prev[:6].tolist()
@@ -293,6 +294,9 @@ class SensorJointModel:
             split.appendBodyToJoint(sid, s.placement_joint.actInv(carried), pin.SE3.Identity())
         self.model = split
         self.data = split.createData()
+        # the world Jacobian (Eigen: column-major) as a flat live view, column after column
+        # (Pinocchio writes into it in place)
+        self._jacobian_flat = self.data.J.T.reshape(-1)
         self.n = len(robot.sensors)
 
         def span(table, sizes, joints):
@@ -314,8 +318,11 @@ class SensorJointModel:
         # sensor frame, rows and columns (linear, angular). Taken with both halves swapped they
         # are the force action matrix [[R, 0], [skew(p) R, R]] acting on (force, moment), the
         # sensor joint's rows' order: no reordering of wrenches.
-        self._swap = np.array([3, 4, 5, 0, 1, 2])
-        self._cols_swapped = (cols + self._swap).reshape(-1)
+        # flat indices of every (S, 6, 6) entry [s, i, j] = J[swap(i), column of s + swap(j)]
+        swap = np.array([3, 4, 5, 0, 1, 2])
+        self._force_action_index = (
+            6 * (cols[:, None, :] + swap[None, None, :]) + swap[None, :, None]
+        )
         self._rows = (cols + np.arange(6)).reshape(-1)  # sensor joints' rows: (force, moment)
         self._tau = None
 
@@ -337,12 +344,10 @@ class SensorJointModel:
         Returns:
             (S, 6) wrenches (force, moment about the world origin; world axes) [N, N m], and
             the (S, 6, 6) force action matrices of the sensor frames ``[[R, 0], [skew(p) R,
-            R]]`` (sensor frame to world; p: sensor origin, world; a view).
+            R]]`` (sensor frame to world; p: sensor origin, world).
         """
         n = self.n
         pin.computeJointJacobians(self.model, self.data, self._q)
-        x_force = (
-            self.data.J.take(self._cols_swapped, 1).take(self._swap, 0).reshape(6, n, 6)
-        ).transpose(1, 0, 2)
+        x_force = self._jacobian_flat.take(self._force_action_index)
         local = self._tau[self._rows] - ft.reshape(-1)
         return (x_force @ local.reshape(n, 6, 1)).reshape(n, 6), x_force

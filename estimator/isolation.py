@@ -59,6 +59,10 @@ class Isolator:
         self.config = config
         self.model = robot.model
         self.data = robot.model.createData()
+        # live views of the data's joint placements and world Jacobian (Pinocchio writes into
+        # them in place; reading them through ``data`` builds a new proxy per access)
+        self.oMi = self.data.oMi
+        self.J = self.data.J
         self._jac_cache: dict[int, np.ndarray] = {}
         self._quiet_paths: dict[tuple[int, int], np.ndarray] = {}  # rows between two bodies
         self._poses: list | None = None
@@ -174,12 +178,13 @@ class Isolator:
     def poses(self) -> list:
         """World placements (``pin.SE3``) of every joint at the current configuration."""
         if self._poses is None:
-            self._poses = self.data.oMi.tolist()
+            self._poses = self.oMi.tolist()
         return self._poses
 
     def joint_poses(self, joints) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (n, 3, 3) and positions (n, 3) of the given joint frames."""
-        h = np.array([self.data.oMi[j].homogeneous for j in joints]).reshape(-1, 4, 4)
+        oMi = self.oMi
+        h = np.array([oMi[j].homogeneous for j in joints]).reshape(-1, 4, 4)
         return h[:, :3, :3], h[:, :3, 3]
 
     def support_mask(self, joint: int) -> np.ndarray:
@@ -229,7 +234,7 @@ class Isolator:
     def link_point_world(self, link: str, point_link: np.ndarray) -> np.ndarray:
         """A point given in a link frame, in the world frame."""
         jid = self.robot.link_joint_id(link)
-        m = self.data.oMi[jid] * self.robot.link_placement_joint(link)
+        m = self.oMi[jid] * self.robot.link_placement_joint(link)
         return m.act(point_link)
 
     # ------------------------------------------------------------------ detection helpers
@@ -806,7 +811,7 @@ class Isolator:
     def known_contact(self, sensor_name: str, known: _Candidate, wrench_origin: np.ndarray):
         """A known end effector's contact: the segment wrench about its contact point."""
         jid, point_joint = self.known_points[known.link]
-        p = self.data.oMi[jid].act(point_joint)  # one placement: no list of all of them
+        p = self.oMi[jid].act(point_joint)  # one placement: no list of all of them
         return ContactEstimate(
             link=known.link,
             point_world=p,

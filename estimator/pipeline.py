@@ -149,7 +149,7 @@ class _Analyser:
             w_seg = seg_matrix @ w_d  # world origin
             # generalized force of the top sensors' wrenches: column k of the world Jacobian
             # against the wrench of the top sensor whose body k moves
-            tau_res = tau_ext - np.add.reduce(iso.data.J * (self.top_mix @ w_d_lag).T, 0)
+            tau_res = tau_ext - np.add.reduce(iso.J * (self.top_mix @ w_d_lag).T, 0)
             # moment about the sensor origin p: p x f = (skew(p) R) R^T f
             seg_local = w_seg.copy()
             seg_local[:, 3:] -= (
