@@ -101,7 +101,7 @@ class _Analyser:
     def detect_segments(self, wrench_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per segment: (S, 2) norms of force [N] and moment about the sensor [N m], and (S,)
         over threshold."""
-        norms = np.sqrt(np.add.reduce((wrench_sensor * wrench_sensor).reshape(-1, 2, 3), 2))
+        norms = np.sqrt((wrench_sensor * wrench_sensor) @ _BLOCK_SUMS)
         over = norms > self.seg_threshold
         return norms, over[:, 0] | over[:, 1]
 
@@ -275,6 +275,10 @@ class _Analyser:
         )
 
 
+# (6, 2): sums the squares of a wrench's force and moment parts
+_BLOCK_SUMS = np.kron(np.eye(2), np.ones((3, 1)))
+
+
 def _root_candidate(robot):
     from .isolation import _Candidate
 
@@ -416,6 +420,9 @@ class Estimator:
             self.observer.inverse_dynamics = split.rnea
         self._prev: Measurement | None = None
         self._k_dt = self.config.observer_gain * self.config.dt
+        self._observer_acceleration = self.config.acceleration == "observer"
+        self._lag_fn = self._lag
+        self._smooth_fn = self._smooth if self.config.wrench_filter_time > 0 else None
         self._lag_previous = self.config.acceleration == "observer"
         self._lag_state = None
         self._lag_prev = None
@@ -524,7 +531,7 @@ class Estimator:
         self._current ^= 1  # accepted: the next sample goes into the other buffer
         # a new array each sample (the observer never writes into the one it returned)
         r = self.observer.update(t, q, v, tau_full, owned=True)
-        if self.config.acceleration == "observer":
+        if self._observer_acceleration:
             qdd = pin.aba(self._model, self._aba_data, q, v, tau_full + r)
             est = self._analyser.analyse(
                 t,
@@ -533,8 +540,8 @@ class Estimator:
                 qdd,
                 r,
                 ft,
-                lag=self._lag,
-                smooth=self._smooth if self.config.wrench_filter_time > 0 else None,
+                lag=self._lag_fn,
+                smooth=self._smooth_fn,
             )
         else:
             prev = self._prev
@@ -550,9 +557,9 @@ class Estimator:
                 qdd,
                 r,
                 prev[3],
-                lag=self._lag,
+                lag=self._lag_fn,
                 dynamics_ready=self._share_rnea,
-                smooth=self._smooth if self.config.wrench_filter_time > 0 else None,
+                smooth=self._smooth_fn,
             )
         if self.noise is not None:
             self.noise.update(est)
