@@ -350,4 +350,4 @@ class SensorJointModel:
         pin.computeJointJacobians(self.model, self.data, self._q)
         x_force = self._jacobian_flat.take(self._force_action_index)
         local = self._tau[self._rows] - ft.reshape(-1)
-        return (x_force @ local.reshape(n, 6, 1)).reshape(n, 6), x_force
+        return np.matvec(x_force, local.reshape(n, 6)), x_force

@@ -63,6 +63,7 @@ class Isolator:
         # them in place; reading them through ``data`` builds a new proxy per access)
         self.oMi = self.data.oMi
         self.J = self.data.J
+        self.J_T = self.J.T  # (nv, 6), C-contiguous: Eigen stores J column-major
         self._jac_cache: dict[int, np.ndarray] = {}
         self._quiet_paths: dict[tuple[int, int], np.ndarray] = {}  # rows between two bodies
         self._poses: list | None = None

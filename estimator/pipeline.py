@@ -139,7 +139,6 @@ class _Analyser:
             # subtree wrenches about the world origin and the sensor frames' force action
             # matrices (S, 6, 6): [[R, 0], [skew(p) R, R]]
             w_d, x_sensor = self.split.external_subtree_world(ft)
-            n_s = self.n_sensors
             rot = x_sensor[:, :3, :3]
             # the observer-matched copy must not carry the extra smoothing lag
             w_d_lag = w_d if lag is None else lag(w_d)
@@ -148,13 +147,11 @@ class _Analyser:
             seg_matrix = self.seg_matrix
             w_seg = seg_matrix @ w_d  # world origin
             # generalized force of the top sensors' wrenches: column k of the world Jacobian
-            # against the wrench of the top sensor whose body k moves
-            tau_res = tau_ext - np.add.reduce(iso.J * (self.top_mix @ w_d_lag).T, 0)
-            # moment about the sensor origin p: p x f = (skew(p) R) R^T f
+            # against the wrench of the top sensor whose body k moves (row-wise dot products)
+            tau_res = tau_ext - np.vecdot(iso.J_T, self.top_mix @ w_d_lag)
+            # moment about the sensor origin p: p x f = (skew(p) R) R^T f, with R^T f = f^T R
             seg_local = w_seg.copy()
-            seg_local[:, 3:] -= (
-                x_sensor[:, 3:, :3] @ (rot.transpose(0, 2, 1) @ w_seg[:, :3].reshape(n_s, 3, 1))
-            ).reshape(n_s, 3)
+            seg_local[:, 3:] -= np.matvec(x_sensor[:, 3:, :3], np.vecmat(w_seg[:, :3], rot))
             norms, on_all = self.detect_segments(seg_local)
             w_seg_lag = None
             for i in on_all.nonzero()[0].tolist():
