@@ -297,6 +297,11 @@ class SensorJointModel:
         # the world Jacobian (Eigen: column-major) as a flat live view, column after column
         # (Pinocchio writes into it in place)
         self._jacobian_flat = self.data.J.T.reshape(-1)
+        if not np.shares_memory(self._jacobian_flat, self.data.J):
+            raise EstimatorError(
+                "this Pinocchio build does not expose Data.J as a column-major view; the "
+                "estimator relies on it (pin==4.1.0 with eigenpy 3.13 does)"
+            )
         self.n = len(robot.sensors)
 
         def span(table, sizes, joints):

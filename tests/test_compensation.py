@@ -97,3 +97,32 @@ def test_sensor_joint_model_gives_the_dynamics_and_the_compensated_wrenches(talo
                     ]
                 )  # [[R, 0], [skew(p) R, R]] on (force, moment)
                 assert np.abs(x_sensor[s.index] - force_action).max() <= 1e-9
+
+
+def test_the_kept_views_of_pinocchio_data_follow_its_writes(talos_paper):
+    # the isolator and the split model keep views of Data.J / Data.oMi once; Pinocchio must
+    # write into the same memory on every call, or the estimator would read stale kinematics
+    from estimator.dynamics import SensorJointModel
+    from estimator.isolation import Isolator
+    from estimator.types import EstimatorConfig
+
+    robot = talos_paper
+    model = robot.model
+    iso, split = Isolator(robot, EstimatorConfig()), SensorJointModel(robot)
+    fresh = model.createData()
+    rng = np.random.default_rng(7)
+    v = np.zeros(model.nv)
+    for _ in range(3):
+        q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
+        q[:3] = rng.normal(size=3)
+        iso.update_kinematics(q)
+        pin.computeJointJacobians(model, fresh, q)
+        assert np.abs(iso.J - fresh.J).max() <= 1e-12
+        assert np.abs(iso.J_T - fresh.J.T).max() <= 1e-12
+        assert np.abs(iso.oMi[7].homogeneous - fresh.oMi[7].homogeneous).max() <= 1e-12
+        split.rnea(q, v, v)
+        _, x_sensor = split.external_subtree_world(np.zeros((len(robot.sensors), 6)))
+        s = robot.sensors[0]
+        frame = (fresh.oMi[s.joint_id] * s.placement_joint).toActionMatrix()
+        assert np.abs(x_sensor[0][:3, :3] - frame[:3, :3]).max() <= 1e-9
+        assert np.abs(x_sensor[0][3:, :3] - frame[:3, 3:]).max() <= 1e-9
