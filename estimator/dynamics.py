@@ -100,8 +100,9 @@ class MomentumObserver:
         self.data = robot.model.createData()
         self.gain = float(gain)
         self.dt = float(dt)
-        # (q, v, a) -> M(q) a + n(q, v); another model's RNEA may stand in (``SensorJointModel``)
-        self.inverse_dynamics = self._rnea
+        # (q, v, a) -> M(q) a + n(q, v); another model's RNEA may stand in (``SensorJointModel``);
+        # None: this model's RNEA (no bound method kept on self: no reference cycle)
+        self.inverse_dynamics = None
         self.reset()
 
     def _rnea(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -137,7 +138,8 @@ class MomentumObserver:
         if self._t is not None and t > self._t:
             dt = t - self._t
         a = velocity_change(self._q, self._v, q, v, dt)
-        ma_plus_n = self.inverse_dynamics(self._q, self._v, a)
+        inverse_dynamics = self.inverse_dynamics or self._rnea
+        ma_plus_n = inverse_dynamics(self._q, self._v, a)
         r = self.r
         d = ma_plus_n - self._tau  # r + K_O dt (M a + n - tau - r), built in one new array
         d -= r

@@ -418,8 +418,7 @@ class Estimator:
         self._prev: Measurement | None = None
         self._k_dt = self.config.observer_gain * self.config.dt
         self._observer_acceleration = self.config.acceleration == "observer"
-        self._lag_fn = self._lag
-        self._smooth_fn = self._smooth if self.config.wrench_filter_time > 0 else None
+        self._smoothing = self.config.wrench_filter_time > 0
         self._lag_previous = self.config.acceleration == "observer"
         self._lag_state = None
         self._lag_prev = None
@@ -537,8 +536,8 @@ class Estimator:
                 qdd,
                 r,
                 ft,
-                lag=self._lag_fn,
-                smooth=self._smooth_fn,
+                lag=self._lag,
+                smooth=self._smooth if self._smoothing else None,
             )
         else:
             prev = self._prev
@@ -554,9 +553,9 @@ class Estimator:
                 qdd,
                 r,
                 prev[3],
-                lag=self._lag_fn,
+                lag=self._lag,
                 dynamics_ready=self._share_rnea,
-                smooth=self._smooth_fn,
+                smooth=self._smooth if self._smoothing else None,
             )
         if self.noise is not None:
             self.noise.update(est)

@@ -303,3 +303,21 @@ def test_rank_revealing_least_squares_agrees_with_the_svd():
             assert np.abs(a @ vt[r:].T).max() < 1e-9  # its rows from the rank on: null space
         ref = np.linalg.lstsq(a, b, rcond=1e-3)[0]
         assert np.abs(x - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
+
+
+def test_an_estimator_is_freed_without_the_cycle_collector(talos_paper, talos_none):
+    # an estimator holds tens of MB of Pinocchio data; a reference cycle would keep it alive
+    # until a full garbage collection (an app or a sweep building many estimators would grow)
+    import gc
+    import weakref
+
+    for robot in (talos_paper, talos_none):
+        for cfg in (EstimatorConfig(), EstimatorConfig.noisy_sensors()):
+            gc.disable()
+            try:
+                est = Estimator(robot, cfg)
+                refs = [weakref.ref(x) for x in (est, est.observer, est._analyser)]
+                del est
+                assert all(r() is None for r in refs), robot.sensors
+            finally:
+                gc.enable()
