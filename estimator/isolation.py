@@ -132,6 +132,8 @@ class Isolator:
             self.segment_pieces.setdefault(s, []).append(i)
         self.joint_segment = {j: seg[robot.joint_first_link(j)] for j in range(2, model.njoints)}
         self.root_joints = [j for j in range(2, model.njoints) if self.joint_segment[j] == "root"]
+        self.root_joint_set = frozenset(self.root_joints)
+        self.body_joint_set = frozenset(range(2, model.njoints))  # every joint but the base's
         self.segment_joints = {
             sn.name: [j for j in range(2, model.njoints) if self.joint_segment[j] == sn.name]
             for sn in robot.sensors
@@ -252,7 +254,7 @@ class Isolator:
 
     def active_joints(self, tau: np.ndarray, joints) -> set[int]:
         """Joints (ids, among ``joints``) whose external torque exceeds the threshold."""
-        over = np.flatnonzero(np.abs(tau[6:]) > self.joint_threshold)
+        over = (np.abs(tau[6:]) > self.joint_threshold).nonzero()[0]
         if over.size == 0:
             return set()
         hit = set(self.row_joint[over].tolist())
@@ -429,7 +431,8 @@ class Isolator:
         Returns (contacts, rank deficit, ambiguous, message).
         """
         cfg = self.config
-        joints = list(joints)
+        if not isinstance(joints, frozenset):
+            joints = frozenset(joints)
         active = self.active_joints(tau, joints)
         base_on = self.base_active(tau)
         if not active and not base_on:
@@ -905,7 +908,8 @@ def _about(w_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
 
 
 def _skew(p: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+    x, y, z = p.tolist()
+    return np.array((0.0, -z, y, z, 0.0, -x, -y, x, 0.0)).reshape(3, 3)
 
 
 _GRAM_MIN_TOL = 1e-6  # relative rank tolerances below this need the SVD of a itself

@@ -219,7 +219,7 @@ class _Analyser:
         over = self.detect_rows(tau_res)
         if cfg.method == "jt" or not use_ft:
             jt, rd, amb, msg = iso.joint_torque_path(
-                tau_res, iso.all_rows, range(2, robot.model.njoints), None, "root"
+                tau_res, iso.all_rows, iso.body_joint_set, None, "root"
             )
         elif cfg.method == "auto" and not any(over.take(iso.root_rows).tolist()):
             jt, rd, amb, msg = [], 0, False, ""  # nothing on the parts no sensor sees
@@ -227,14 +227,14 @@ class _Analyser:
             jt, rd, amb, msg = iso.joint_torque_path(
                 tau_res,
                 iso.root_rows,
-                iso.root_joints,
+                iso.root_joint_set,
                 self.root_links,
                 "root",
                 skip_segments=self.sensed_segments,
             )
         else:  # ft: the parts no sensor sees are detected but not isolated
             jt, rd, amb, msg = [], 0, False, ""
-            if iso.base_active(tau_res) or iso.active_joints(tau_res, iso.root_joints):
+            if iso.base_active(tau_res) or iso.active_joints(tau_res, iso.root_joint_set):
                 jt = [iso._unisolated(_root_candidate(robot), tau_res[:6] * np.nan, "ft", "root")]
                 msg = "contact on a part no F/T sensor sees (use method 'auto' or 'jt')"
         contacts.extend(jt)
