@@ -344,10 +344,11 @@ class Isolator:
         enters = denom < -_PARALLEL
         leaves = denom > _PARALLEL
         crossing = enters | leaves
-        if not crossing.all() and np.any(num < 0.0, where=~crossing):
+        if np.count_nonzero(crossing) < crossing.size and np.any(num < 0.0, where=~crossing):
             return None  # parallel to a face and outside it
-        ratio_in = np.divide(num, denom, out=np.full_like(num, -math.inf), where=enters)
-        ratio_out = np.divide(num, denom, out=np.full_like(num, math.inf), where=leaves)
+        n_faces = num.size
+        ratio_in = np.divide(num, denom, out=_filled(n_faces, -math.inf), where=enters)
+        ratio_out = np.divide(num, denom, out=_filled(n_faces, math.inf), where=leaves)
         a = int(ratio_in.argmax())
         b = int(ratio_out.argmin())
         lam_enter = float(ratio_in[a])
@@ -910,6 +911,17 @@ def _about(w_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
 def _skew(p: np.ndarray) -> np.ndarray:
     x, y, z = p.tolist()
     return np.array((0.0, -z, y, z, 0.0, -x, -y, x, 0.0)).reshape(3, 3)
+
+
+_FILLED: dict[tuple[int, float], np.ndarray] = {}
+
+
+def _filled(n: int, value: float) -> np.ndarray:
+    """A new (n,) array of ``value`` (copied from one made once per size and value)."""
+    template = _FILLED.get((n, value))
+    if template is None:
+        template = _FILLED[(n, value)] = np.full(n, value)
+    return template.copy()
 
 
 _GRAM_MIN_TOL = 1e-6  # relative rank tolerances below this need the SVD of a itself
