@@ -15,8 +15,8 @@ def test_readme_starts_with_exactly_two_setup_commands_that_exist():
     assert commands == ["./run.sh", "./test.sh"]
     for cmd in commands:
         assert (ROOT / cmd).is_file()
-    ci = (ROOT / ".ci" / "run").read_text()
-    assert "test.sh" in ci
+    ci_lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert "./test.sh" in ci_lines  # CI runs the README's own test command line
 
 
 def test_every_command_in_the_readme_answers_help():
