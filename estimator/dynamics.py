@@ -238,6 +238,18 @@ class LoadCompensator:
 _VECTOR = attrgetter("vector")
 
 
+def jacobian_t_view(data) -> np.ndarray:
+    """(nv, 6) C-contiguous live view of ``data.J`` transposed (Eigen stores J column-major;
+    Pinocchio writes into the same memory on every call), checked once."""
+    jac_t = data.J.T
+    if not (jac_t.flags.c_contiguous and np.shares_memory(jac_t, data.J)):
+        raise EstimatorError(
+            "this Pinocchio build does not expose Data.J as a column-major view; the "
+            "estimator relies on it (pin==4.1.0 with eigenpy 3.13 does)"
+        )
+    return jac_t
+
+
 def _picker(indices: list[int]):
     """``seq -> tuple(seq[i] for i in indices)`` in one call (itemgetter, any length)."""
     if len(indices) == 1:
@@ -296,14 +308,8 @@ class SensorJointModel:
             split.appendBodyToJoint(sid, s.placement_joint.actInv(carried), pin.SE3.Identity())
         self.model = split
         self.data = split.createData()
-        # the world Jacobian (Eigen: column-major) as a flat live view, column after column
-        # (Pinocchio writes into it in place)
-        self._jacobian_flat = self.data.J.T.reshape(-1)
-        if not np.shares_memory(self._jacobian_flat, self.data.J):
-            raise EstimatorError(
-                "this Pinocchio build does not expose Data.J as a column-major view; the "
-                "estimator relies on it (pin==4.1.0 with eigenpy 3.13 does)"
-            )
+        # the world Jacobian as a flat live view, column after column
+        self._jacobian_flat = jacobian_t_view(self.data).reshape(-1)
         self.n = len(robot.sensors)
 
         def span(table, sizes, joints):

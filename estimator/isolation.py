@@ -23,7 +23,7 @@ import eigenpy
 import numpy as np
 import pinocchio as pin
 
-from .errors import EstimatorError
+from .dynamics import jacobian_t_view
 from .geometry import line_piece_interval
 from .model import RobotModel
 from .types import ContactEstimate, EstimatorConfig
@@ -63,13 +63,8 @@ class Isolator:
         # live views of the data's joint placements and world Jacobian (Pinocchio writes into
         # them in place; reading them through ``data`` builds a new proxy per access)
         self.oMi = self.data.oMi
-        self.J = self.data.J
-        self.J_T = self.J.T  # (nv, 6), C-contiguous: Eigen stores J column-major
-        if not (np.shares_memory(self.J, self.data.J) and self.J_T.flags.c_contiguous):
-            raise EstimatorError(
-                "this Pinocchio build does not expose Data.J as a column-major view; the "
-                "estimator relies on it (pin==4.1.0 with eigenpy 3.13 does)"
-            )
+        self.J_T = jacobian_t_view(self.data)  # (nv, 6)
+        self.J = self.J_T.T
         self._jac_cache: dict[int, np.ndarray] = {}
         self._quiet_paths: dict[tuple[int, int], np.ndarray] = {}  # rows between two bodies
         self._poses: list | None = None
