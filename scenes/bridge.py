@@ -170,6 +170,20 @@ class NoiseConfig:
         )
 
 
+@dataclass
+class _ChannelLayout:
+    """How one channel is corrupted: its shape, delayed parts (a deque when the whole value is
+    delayed), per-element bias (None: none), the parts' draw columns (index, noise, first, end),
+    and the current block of noise (BLOCK, *shape) and, for q, base rotation vectors (BLOCK, 3)."""
+
+    shape: tuple
+    delayed: list | deque
+    bias: np.ndarray | None
+    draws: list
+    noise: np.ndarray | None = None
+    rotvec: np.ndarray | None = None
+
+
 class NoiseModel:
     """Applies a ``NoiseConfig`` to a stream of clean measurements (stateful: delay buffers).
 
@@ -196,7 +210,7 @@ class NoiseModel:
                     buf = self.buffers.setdefault(key, deque(maxlen=max(cfg.delay, 0) + 1))
                     plan.append((idx, cfg, buf if cfg.delay > 0 else None))
             self._plan[channel] = plan
-        self._layout: list | None = None  # per channel, from the first tick's shapes
+        self._layout: list[_ChannelLayout | None] | None = None  # from the first tick's shapes
         self._width = 0  # Gaussian draws per tick
         self._row = self.BLOCK  # next row of the drawn block
 
@@ -243,7 +257,7 @@ class NoiseModel:
             if q_bias:  # q without noise: the bias on p and joints alone
                 bias[:3] = bias[7:] = q_bias
             has_bias = bool(bias.any())
-            layout.append([shape, delayed, bias if has_bias else None, draws, None, None])
+            layout.append(_ChannelLayout(shape, delayed, bias if has_bias else None, draws))
         self._layout = layout
         self._width = col
 
@@ -252,21 +266,20 @@ class NoiseModel:
         n = self.BLOCK
         z = self.rng.standard_normal((n, self._width))
         for channel, entry in zip(self.CHANNELS, self._layout, strict=True):
-            if entry is None or not entry[3]:
+            if entry is None or not entry.draws:
                 continue
-            shape = entry[0]
-            noise = np.zeros((n, *shape))
-            for idx, cfg, a, b in entry[3]:
+            noise = np.zeros((n, *entry.shape))
+            for idx, cfg, a, b in entry.draws:
                 part = z[:, a:b] * cfg.std
                 if channel == "q":  # bias + noise on p and joints, the rotation vector apart
                     pos, joints = part[:, :3], part[:, 6:]
                     noise[:, :3] = pos + cfg.bias if cfg.bias else pos
                     noise[:, 7:] = joints + cfg.bias if cfg.bias else joints
-                    entry[5] = part[:, 3:6].copy()
+                    entry.rotvec = part[:, 3:6].copy()
                 else:
                     lead = (slice(None), *(idx if isinstance(idx, tuple) else (idx,)))
                     noise[lead] = part.reshape(noise[lead].shape)
-            entry[4] = noise
+            entry.noise = noise
         self._row = 0
 
     def apply_all(self, q, v, tau, ft) -> tuple:
@@ -284,7 +297,7 @@ class NoiseModel:
             if entry is None:
                 out.append(clean)
                 continue
-            _, delayed, bias, _, noise, rotvec = entry
+            delayed, bias, noise, rotvec = entry.delayed, entry.bias, entry.noise, entry.rotvec
             x = clean
             if isinstance(delayed, deque):  # the whole value of ``delay`` ticks ago
                 delayed.append(np.array(clean, dtype=float))
