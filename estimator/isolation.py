@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from itertools import compress
+from operator import itemgetter
 
 import eigenpy
 import numpy as np
@@ -31,6 +32,7 @@ from .types import ContactEstimate, EstimatorConfig
 _NO_HIT = (math.inf, -1)
 _PARALLEL = 1e-12  # |n . d| below this: the line is parallel to the face
 _FEASIBLE = 1e-12  # [m] slack of the feasibility test of a candidate entry point
+_BOUND_SLACK = 1e-9  # [m] rounding margin of a bounding-sphere entry taken as a lower bound
 
 
 @dataclass(kw_only=True)
@@ -263,17 +265,32 @@ class Isolator:
 
     # ------------------------------------------------------------------ geometry
     def intersect(self, x0: np.ndarray, d: np.ndarray, piece_ids, accept=None) -> tuple[float, int]:
-        """Smallest entry lambda of the line x0 + lam d over the given pieces, and the piece.
+        """Smallest entry lambda of the line x0 + lam d (d a unit vector) over the given
+        pieces, and the piece; ``_NO_HIT`` when the line enters none.
 
         ``accept(body_joint)`` may veto a body: then the next entry along the line is taken.
-        """
-        for lam, i in self.intersect_all(x0, d, piece_ids):
-            if accept is None or accept(self.pieces[i].joint_id):
-                return lam, i
-        return _NO_HIT
 
-    def intersect_all(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple[float, int]]:
-        """Every (entry lambda, piece) of the line over the given pieces, nearest first."""
+        Best first: a piece's entry lies beyond the entry into its bounding sphere, so the
+        pieces are tried in the order of their spheres' entries, and the search stops at the
+        first sphere entered beyond the best accepted entry found (ties go to the lower piece
+        index). The hands' ten pieces lie within centimetres of each other: the line passes
+        through several of their spheres and usually enters the first one it meets.
+        """
+        best = _NO_HIT
+        for bound, i, xj, dj in self._sphere_entries(x0, d, piece_ids):
+            if bound - _BOUND_SLACK > best[0]:
+                break
+            lam = self._entry(i, xj, dj)
+            if lam is None or (lam, i) >= best:
+                continue
+            if accept is None or accept(self.piece_joint[i]):
+                best = (lam, i)
+        return best
+
+    def _sphere_entries(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple]:
+        """(lambda of the entry into the bounding sphere, piece, line point and direction in
+        the piece's joint frame) of the pieces whose bounding sphere the line meets, nearest
+        entry first."""
         out = []
         oMi = self.poses()
         frames: dict[int, tuple] = {}
@@ -290,19 +307,21 @@ class Isolator:
             cx, cy, cz, r2 = self._piece_sphere[i]
             rx, ry, rz = x - cx, y - cy, z - cz
             along = rx * u + ry * v + rz * w
-            if rx * rx + ry * ry + rz * rz - along * along > r2:
+            gap = r2 - (rx * rx + ry * ry + rz * rz - along * along)
+            if gap < 0.0:
                 continue
-            halfspaces = self._piece_halfspaces[i]
-            if halfspaces is not None:
-                lam = self._entry_halfspaces(i, halfspaces, xj, dj)
-            else:
-                rot, pos = self._piece_placement[i]
-                hit = line_piece_interval(self.pieces[i], (xj - pos) @ rot, dj @ rot)
-                lam = None if hit is None else hit[0]
-            if lam is not None:
-                out.append((lam, i))
-        out.sort()
+            out.append((-along - math.sqrt(gap), i, xj, dj))
+        out.sort(key=itemgetter(0, 1))
         return out
+
+    def _entry(self, i: int, xj: np.ndarray, dj: np.ndarray) -> float | None:
+        """Entry lambda of the line (joint frame) into piece i, or None when it misses."""
+        halfspaces = self._piece_halfspaces[i]
+        if halfspaces is not None:
+            return self._entry_halfspaces(i, halfspaces, xj, dj)
+        rot, pos = self._piece_placement[i]
+        hit = line_piece_interval(self.pieces[i], (xj - pos) @ rot, dj @ rot)
+        return None if hit is None else hit[0]
 
     def _entry_halfspaces(self, i: int, halfspaces, origin, direction) -> float | None:
         """Entry lambda of the line into a polytope piece (joint frame), or None.
