@@ -41,6 +41,10 @@ class ConvexPiece:
         faces: (m, 3) hull triangles (mesh only).
         normals_piece: (k, 3) outward unit normals of the half-spaces (mesh and box).
         offsets_piece: (k,) half-space offsets: inside iff ``normals @ x <= offsets``.
+        neighbours: per half-space, the half-spaces whose facets share an edge with its facet
+            (mesh and box). A point on the plane of facet k lies on the facet, so inside the
+            piece, iff it satisfies the half-spaces of k's neighbours: a convex polygon is the
+            intersection of its edges' half-planes.
     """
 
     name: str
@@ -54,6 +58,7 @@ class ConvexPiece:
     faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.int64))
     normals_piece: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     offsets_piece: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    neighbours: tuple[tuple[int, ...], ...] = ()
 
     def surface_area(self) -> float:
         """Exact surface area of the piece [m^2]."""
@@ -89,14 +94,37 @@ class ConvexPiece:
         return trimesh.creation.capsule(radius=r, height=length, count=[sections, sections])
 
 
-def halfspaces_from_hull(hull: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
-    """Unique outward half-spaces (normals (k, 3), offsets (k,)) of a convex hull."""
+def halfspaces_from_hull(
+    hull: trimesh.Trimesh,
+) -> tuple[np.ndarray, np.ndarray, tuple[tuple[int, ...], ...]]:
+    """Unique outward half-spaces of a convex hull: normals (k, 3), offsets (k,), and per
+    half-space the half-spaces whose facets share an edge with its facet (coplanar triangles
+    form one facet)."""
     normals = np.asarray(hull.face_normals, dtype=float)
     offsets = np.einsum("ij,ij->i", normals, hull.vertices[hull.faces[:, 0]])
     key = np.round(np.c_[normals, offsets], 9)
-    _, idx = np.unique(key, axis=0, return_index=True)
-    idx = np.sort(idx)
-    return normals[idx].copy(), offsets[idx].copy()
+    _, idx, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(idx)  # the planes in the order of their first triangle
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    plane_of_face = rank[inverse.reshape(-1)]
+    pairs = np.asarray(hull.face_adjacency, dtype=np.int64).reshape(-1, 2)
+    pa, pb = plane_of_face[pairs[:, 0]], plane_of_face[pairs[:, 1]]
+    apart = pa != pb
+    neighbours: list[set[int]] = [set() for _ in range(len(idx))]
+    for x, y in zip(pa[apart].tolist(), pb[apart].tolist(), strict=True):
+        neighbours[x].add(y)
+        neighbours[y].add(x)
+    first = idx[order]
+    return (
+        normals[first].copy(),
+        offsets[first].copy(),
+        tuple(tuple(sorted(n)) for n in neighbours),
+    )
+
+
+# a box's faces (+x, +y, +z, -x, -y, -z): each meets the four that are not opposite it
+_BOX_NEIGHBOURS = tuple(tuple(j for j in range(6) if j % 3 != k % 3) for k in range(6))
 
 
 def line_piece_interval(
@@ -336,7 +364,7 @@ def load_collision_model(
                 ) from exc
             verts = np.asarray(mesh.vertices, dtype=float) * np.asarray(obj.meshScale, dtype=float)
             hull = trimesh.Trimesh(verts, np.zeros((0, 3), dtype=np.int64)).convex_hull
-            normals, offsets = halfspaces_from_hull(hull)
+            normals, offsets, neighbours = halfspaces_from_hull(hull)
             pieces.append(
                 ConvexPiece(
                     kind="mesh",
@@ -344,6 +372,7 @@ def load_collision_model(
                     faces=np.asarray(hull.faces, dtype=np.int64),
                     normals_piece=normals,
                     offsets_piece=offsets,
+                    neighbours=neighbours,
                     **common,
                 )
             )
@@ -356,6 +385,7 @@ def load_collision_model(
                     size=2.0 * half,
                     normals_piece=normals,
                     offsets_piece=np.r_[half, half],
+                    neighbours=_BOX_NEIGHBOURS,
                     **common,
                 )
             )

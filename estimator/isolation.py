@@ -99,10 +99,11 @@ class Isolator:
             self.row_joint[self.vidx[j] - 6] = j
         # pieces
         self.pieces = robot.collision.pieces
-        # per piece, in the frame of its joint (rigid body): half-spaces (mesh, box), or the
-        # piece placement (other primitives), and a bounding sphere for quick rejection
+        # per piece, in the frame of its joint (rigid body): half-spaces and their facets'
+        # neighbours (mesh, box), or the piece placement (other primitives), and a bounding
+        # sphere for quick rejection
         self.piece_joint = [p.joint_id for p in self.pieces]
-        self._piece_halfspaces: list[tuple[np.ndarray, np.ndarray] | None] = []
+        self._piece_halfspaces: list[tuple | None] = []
         self._piece_placement: list[tuple[np.ndarray, np.ndarray]] = []
         self._piece_sphere: list[tuple[float, float, float, float]] = []
         for p in self.pieces:
@@ -111,12 +112,14 @@ class Isolator:
             if p.kind in ("mesh", "box"):
                 normals = p.normals_piece @ rot.T
                 offsets = p.offsets_piece + normals @ pos
-                self._piece_halfspaces.append((normals, offsets, offsets + _FEASIBLE))
+                neighbours = p.neighbours or None  # (a piece built without them: all rows)
+                self._piece_halfspaces.append((normals, offsets, offsets + _FEASIBLE, neighbours))
             else:
                 self._piece_halfspaces.append(None)
             cx, cy, cz = pos.tolist()
             self._piece_sphere.append((cx, cy, cz, _bounding_radius(p) ** 2))
-        self._entry_face: dict[int, tuple[int, int]] = {}
+        self._entry_face: dict[int, tuple] = {}  # see _entry_halfspaces
+        self._memos: dict[tuple[int, int, int], tuple] = {}
         self._sensor_by_name = {sn.name: sn for sn in robot.sensors}
         self.body_pieces: dict[int, list[int]] = {}
         for i, p in enumerate(self.pieces):
@@ -277,10 +280,10 @@ class Isolator:
         through several of their spheres and usually enters the first one it meets.
         """
         best = _NO_HIT
-        for bound, i, xj, dj in self._sphere_entries(x0, d, piece_ids):
+        for bound, i, frame in self._sphere_entries(x0, d, piece_ids):
             if bound - _BOUND_SLACK > best[0]:
                 break
-            lam = self._entry(i, xj, dj)
+            lam = self._entry(i, frame)
             if lam is None or (lam, i) >= best:
                 continue
             if accept is None or accept(self.piece_joint[i]):
@@ -288,9 +291,9 @@ class Isolator:
         return best
 
     def _sphere_entries(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple]:
-        """(lambda of the entry into the bounding sphere, piece, line point and direction in
-        the piece's joint frame) of the pieces whose bounding sphere the line meets, nearest
-        entry first."""
+        """(lambda of the entry into the bounding sphere, piece, line in the piece's joint
+        frame) of the pieces whose bounding sphere the line meets, nearest entry first. The
+        line is (point, direction, and their six coordinates as floats)."""
         out = []
         oMi = self.poses()
         frames: dict[int, tuple] = {}
@@ -303,56 +306,66 @@ class Isolator:
                 xj = mj.actInv(x0)  # the line in the joint frame
                 dj = mj.actInv(x1) - xj
                 frame = frames[j] = (xj, dj, *xj.tolist(), *dj.tolist())
-            xj, dj, x, y, z, u, v, w = frame
+            _, _, x, y, z, u, v, w = frame
             cx, cy, cz, r2 = self._piece_sphere[i]
             rx, ry, rz = x - cx, y - cy, z - cz
             along = rx * u + ry * v + rz * w
             gap = r2 - (rx * rx + ry * ry + rz * rz - along * along)
             if gap < 0.0:
                 continue
-            out.append((-along - math.sqrt(gap), i, xj, dj))
+            out.append((-along - math.sqrt(gap), i, frame))
         out.sort(key=itemgetter(0, 1))
         return out
 
-    def _entry(self, i: int, xj: np.ndarray, dj: np.ndarray) -> float | None:
-        """Entry lambda of the line (joint frame) into piece i, or None when it misses."""
+    def _entry(self, i: int, frame: tuple) -> float | None:
+        """Entry lambda of the line (joint frame, as ``_sphere_entries`` gives it) into piece
+        i, or None when it misses."""
         halfspaces = self._piece_halfspaces[i]
         if halfspaces is not None:
-            return self._entry_halfspaces(i, halfspaces, xj, dj)
+            return self._entry_halfspaces(i, halfspaces, frame)
         rot, pos = self._piece_placement[i]
-        hit = line_piece_interval(self.pieces[i], (xj - pos) @ rot, dj @ rot)
+        hit = line_piece_interval(self.pieces[i], (frame[0] - pos) @ rot, frame[1] @ rot)
         return None if hit is None else hit[0]
 
-    def _entry_halfspaces(self, i: int, halfspaces, origin, direction) -> float | None:
+    def _entry_halfspaces(self, i: int, halfspaces, frame: tuple) -> float | None:
         """Entry lambda of the line into a polytope piece (joint frame), or None.
 
         The faces that decided the last answer for this piece are tried first (the line moves
-        little from one sample to the next):
-        - a hit entered through face k: if the line still enters through k and that entry
-          point satisfies every half-space, it is the entry (for a convex polytope a feasible
-          point on an entering face has the largest entering lambda);
+        little from one sample to the next), in floats:
+        - a hit entered through face a: if the line still enters through a and that entry
+          point lies on facet a, it is the entry (a feasible point on an entering face has the
+          largest entering lambda). On the plane of a, "on the facet" is the half-spaces of
+          a's neighbours: three rows for a triangle, instead of every row;
         - a miss had entering face a beyond leaving face b: if still lambda_a > lambda_b, the
           line misses (the entry is at least lambda_a, the exit at most lambda_b).
-        Either check costs a row or two instead of the full interval over all faces.
+        Otherwise the full interval over all faces decides, and its deciding faces are kept.
         """
-        normals, offsets, offsets_slack = halfspaces
+        origin, direction, x, y, z, u, v, w = frame
         memo = self._entry_face.get(i)
         if memo is not None:
-            a, b = memo
-            na = normals[a]
-            da = float(na @ direction)
+            (a0, a1, a2, oa), hit, rows = memo
+            da = a0 * u + a1 * v + a2 * w
             if da < -_PARALLEL:
-                lam = float(offsets[a] - na @ origin) / da
-                if b < 0:
-                    # (every half-space holds at the entry point; a ufunc reduction, not the
-                    # slower ndarray.all wrapper)
-                    if np.maximum.reduce(normals @ (origin + lam * direction) - offsets_slack) <= 0:
+                lam = (oa - (a0 * x + a1 * y + a2 * z)) / da
+                if not hit:
+                    b0, b1, b2, ob = rows
+                    db = b0 * u + b1 * v + b2 * w
+                    if db > _PARALLEL and lam > (ob - (b0 * x + b1 * y + b2 * z)) / db:
+                        return None
+                elif rows is None:  # no neighbours known: every half-space
+                    normals, _, offsets_slack, _ = halfspaces
+                    point = origin + lam * direction
+                    # (a ufunc reduction, not the slower ndarray.all wrapper)
+                    if np.maximum.reduce(normals @ point - offsets_slack) <= 0:
                         return lam
                 else:
-                    nb = normals[b]
-                    db = float(nb @ direction)
-                    if db > _PARALLEL and lam > float(offsets[b] - nb @ origin) / db:
-                        return None
+                    px, py, pz = x + lam * u, y + lam * v, z + lam * w
+                    for n0, n1, n2, o in rows:
+                        if n0 * px + n1 * py + n2 * pz > o:
+                            break
+                    else:
+                        return lam
+        normals, offsets, _, _ = halfspaces
         denom = normals @ direction
         num = offsets - normals @ origin
         enters = denom < -_PARALLEL
@@ -369,10 +382,30 @@ class Isolator:
         if lam_enter == -math.inf:
             return lam_enter  # (unbounded piece: no entering face)
         if lam_enter > float(ratio_out[b]):
-            self._entry_face[i] = (a, b)
+            self._entry_face[i] = self._memo(i, a, b, halfspaces)
             return None
-        self._entry_face[i] = (a, -1)
+        self._entry_face[i] = self._memo(i, a, -1, halfspaces)
         return lam_enter
+
+    def _memo(self, i: int, a: int, b: int, halfspaces) -> tuple:
+        """The memo of a decision of piece i: face a's row and, for a miss (b >= 0), face b's
+        row, or for a hit the rows of a's neighbours (offsets with the feasibility slack)."""
+        key = (i, a, b)
+        memo = self._memos.get(key)
+        if memo is None:
+            normals, offsets, offsets_slack, neighbours = halfspaces
+            row_a = (*normals[a].tolist(), float(offsets[a]))
+            if b >= 0:
+                memo = (row_a, False, (*normals[b].tolist(), float(offsets[b])))
+            elif neighbours is None:
+                memo = (row_a, True, None)
+            else:
+                rows = tuple((*normals[k].tolist(), float(offsets_slack[k])) for k in neighbours[a])
+                memo = (row_a, True, rows)
+            if len(self._memos) >= 65536:
+                self._memos.clear()
+            self._memos[key] = memo
+        return memo
 
     def quiet_consistent(self, candidate: int, body: int, wrench_origin, tau: np.ndarray) -> bool:
         """Whether a wrench on ``body`` (beyond ``candidate``) agrees with the quiet joints.

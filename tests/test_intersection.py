@@ -62,3 +62,45 @@ def test_best_first_search_finds_the_nearest_accepted_entry(talos_paper, segment
                     )
     # the lines exercise every outcome: hits, misses and hits that a veto moved further out
     assert hits > 50 and misses > 5 and vetoed > 5
+
+
+def _on_facet_tests(normals, offsets, neighbours, rng, n_points=4):
+    """(by the neighbours' half-spaces, by every half-space) for points on each facet's plane,
+    clear of the boundary by 1e-9 m."""
+    out = []
+    for k in range(len(offsets)):
+        nk = normals[k]
+        # a point of the plane, then in-plane offsets across and beyond the facet
+        base = nk * offsets[k]
+        t1 = np.cross(nk, [1.0, 0.0, 0.0] if abs(nk[0]) < 0.9 else [0.0, 1.0, 0.0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(nk, t1)
+        # the facet's nearest point to base lies within the piece: aim around the piece
+        for _ in range(n_points):
+            c = rng.normal(scale=0.05, size=2)
+            x = base + c[0] * t1 + c[1] * t2
+            slack_all = normals @ x - offsets
+            slack_all[k] = 0.0
+            if np.min(np.abs(np.delete(slack_all, k))) < 1e-9:
+                continue
+            nb = list(neighbours[k])
+            out.append((bool(np.all(slack_all[nb] <= 0.0)), bool(np.all(slack_all <= 0.0))))
+    return out
+
+
+def test_a_point_on_a_facet_plane_is_inside_iff_it_satisfies_the_facet_neighbours(talos_paper):
+    from estimator.geometry import _BOX_NEIGHBOURS
+
+    rng = np.random.default_rng(3)
+    meshes = [p for p in talos_paper.collision.pieces if p.kind == "mesh"]
+    results = []
+    for p in meshes[:: max(1, len(meshes) // 8)]:
+        assert len(p.neighbours) == len(p.offsets_piece)
+        assert all(len(nb) >= 3 for nb in p.neighbours)  # a facet has three edges or more
+        results += _on_facet_tests(p.normals_piece, p.offsets_piece, p.neighbours, rng)
+    half = np.array([0.1, 0.2, 0.05])
+    box = np.vstack([np.eye(3), -np.eye(3)]), np.r_[half, half]
+    results += _on_facet_tests(*box, _BOX_NEIGHBOURS, rng, n_points=200)
+    assert all(by_neighbours == by_all for by_neighbours, by_all in results)
+    # both outcomes occur: points on a facet and points on its plane beyond it
+    assert sum(a for a, _ in results) > 20 and sum(not a for a, _ in results) > 20
