@@ -69,7 +69,7 @@ class Isolator:
         self.J = self.J_T.T
         self._jac_cache: dict[int, np.ndarray] = {}
         self._quiet_paths: dict[tuple[int, int], np.ndarray] = {}  # rows between two bodies
-        self._poses: list | None = None
+        self._joint_frames: dict[int, tuple] = {}  # see _joint_frame
         model = self.model
         nj = robot.nj
         thr = np.broadcast_to(np.asarray(config.joint_threshold, dtype=float), (nj,))
@@ -182,13 +182,19 @@ class Isolator:
         """Joint placements and Jacobians at q (call before the queries below)."""
         pin.computeJointJacobians(self.model, self.data, q)
         self._jac_cache = {}
-        self._poses = None
+        self._joint_frames = {}
 
-    def poses(self) -> list:
-        """World placements (``pin.SE3``) of every joint at the current configuration."""
-        if self._poses is None:
-            self._poses = self.oMi.tolist()
-        return self._poses
+    def _joint_frame(self, joint: int) -> tuple:
+        """The joint's world rotation (row by row) and position as twelve floats, at the
+        current configuration."""
+        frame = self._joint_frames.get(joint)
+        if frame is None:
+            (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = self.oMi[
+                joint
+            ].homogeneous.tolist()
+            frame = (r00, r01, r02, r10, r11, r12, r20, r21, r22, t0, t1, t2)
+            self._joint_frames[joint] = frame
+        return frame
 
     def joint_poses(self, joints) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (n, 3, 3) and positions (n, 3) of the given joint frames."""
@@ -280,10 +286,10 @@ class Isolator:
         through several of their spheres and usually enters the first one it meets.
         """
         best = _NO_HIT
-        for bound, i, frame in self._sphere_entries(x0, d, piece_ids):
+        for bound, i, line in self._sphere_entries(x0, d, piece_ids):
             if bound - _BOUND_SLACK > best[0]:
                 break
-            lam = self._entry(i, frame)
+            lam = self._entry(i, line)
             if lam is None or (lam, i) >= best:
                 continue
             if accept is None or accept(self.piece_joint[i]):
@@ -293,41 +299,49 @@ class Isolator:
     def _sphere_entries(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple]:
         """(lambda of the entry into the bounding sphere, piece, line in the piece's joint
         frame) of the pieces whose bounding sphere the line meets, nearest entry first. The
-        line is (point, direction, and their six coordinates as floats)."""
+        line is six floats: a point, then the direction."""
         out = []
-        oMi = self.poses()
-        frames: dict[int, tuple] = {}
-        x1 = x0 + d
+        lines: dict[int, tuple] = {}
+        x0x, x0y, x0z = x0.tolist()
+        dx, dy, dz = d.tolist()
         for i in piece_ids:
             j = self.piece_joint[i]
-            frame = frames.get(j)
-            if frame is None:
-                mj = oMi[j]
-                xj = mj.actInv(x0)  # the line in the joint frame
-                dj = mj.actInv(x1) - xj
-                frame = frames[j] = (xj, dj, *xj.tolist(), *dj.tolist())
-            _, _, x, y, z, u, v, w = frame
+            line = lines.get(j)
+            if line is None:
+                # R^T (x0 - p) and R^T d, in floats
+                r00, r01, r02, r10, r11, r12, r20, r21, r22, t0, t1, t2 = self._joint_frame(j)
+                ax, ay, az = x0x - t0, x0y - t1, x0z - t2
+                line = lines[j] = (
+                    r00 * ax + r10 * ay + r20 * az,
+                    r01 * ax + r11 * ay + r21 * az,
+                    r02 * ax + r12 * ay + r22 * az,
+                    r00 * dx + r10 * dy + r20 * dz,
+                    r01 * dx + r11 * dy + r21 * dz,
+                    r02 * dx + r12 * dy + r22 * dz,
+                )
+            x, y, z, u, v, w = line
             cx, cy, cz, r2 = self._piece_sphere[i]
             rx, ry, rz = x - cx, y - cy, z - cz
             along = rx * u + ry * v + rz * w
             gap = r2 - (rx * rx + ry * ry + rz * rz - along * along)
             if gap < 0.0:
                 continue
-            out.append((-along - math.sqrt(gap), i, frame))
+            out.append((-along - math.sqrt(gap), i, line))
         out.sort(key=itemgetter(0, 1))
         return out
 
-    def _entry(self, i: int, frame: tuple) -> float | None:
+    def _entry(self, i: int, line: tuple) -> float | None:
         """Entry lambda of the line (joint frame, as ``_sphere_entries`` gives it) into piece
         i, or None when it misses."""
         halfspaces = self._piece_halfspaces[i]
         if halfspaces is not None:
-            return self._entry_halfspaces(i, halfspaces, frame)
+            return self._entry_halfspaces(i, halfspaces, line)
         rot, pos = self._piece_placement[i]
-        hit = line_piece_interval(self.pieces[i], (frame[0] - pos) @ rot, frame[1] @ rot)
+        origin, direction = np.array(line[:3]), np.array(line[3:])
+        hit = line_piece_interval(self.pieces[i], (origin - pos) @ rot, direction @ rot)
         return None if hit is None else hit[0]
 
-    def _entry_halfspaces(self, i: int, halfspaces, frame: tuple) -> float | None:
+    def _entry_halfspaces(self, i: int, halfspaces, line: tuple) -> float | None:
         """Entry lambda of the line into a polytope piece (joint frame), or None.
 
         The faces that decided the last answer for this piece are tried first (the line moves
@@ -340,7 +354,7 @@ class Isolator:
           line misses (the entry is at least lambda_a, the exit at most lambda_b).
         Otherwise the full interval over all faces decides, and its deciding faces are kept.
         """
-        origin, direction, x, y, z, u, v, w = frame
+        x, y, z, u, v, w = line
         memo = self._entry_face.get(i)
         if memo is not None:
             (a0, a1, a2, oa), hit, rows = memo
@@ -354,7 +368,7 @@ class Isolator:
                         return None
                 elif rows is None:  # no neighbours known: every half-space
                     normals, _, offsets_slack, _ = halfspaces
-                    point = origin + lam * direction
+                    point = np.array((x + lam * u, y + lam * v, z + lam * w))
                     # (a ufunc reduction, not the slower ndarray.all wrapper)
                     if np.maximum.reduce(normals @ point - offsets_slack) <= 0:
                         return lam
@@ -366,8 +380,8 @@ class Isolator:
                     else:
                         return lam
         normals, offsets, _, _ = halfspaces
-        denom = normals @ direction
-        num = offsets - normals @ origin
+        denom = normals @ np.array(line[3:])
+        num = offsets - normals @ np.array(line[:3])
         enters = denom < -_PARALLEL
         leaves = denom > _PARALLEL
         crossing = enters | leaves
