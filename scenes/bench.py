@@ -143,6 +143,7 @@ def _instrumented(prof: _Profiler):
         (S, "measurement", "bridge", {}),
         (S, "true_tau_ext", "truth", {}),
         (S, "truth", "truth", {}),
+        (S, "event_contact_rows", "truth", {}),
         (Bridge, "q_pin", "bridge", {}),
         (Bridge, "v_pin", "bridge", {}),
         (Bridge, "force_pin", "truth", {}),

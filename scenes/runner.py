@@ -92,15 +92,24 @@ class _TraceBuffer:
 
 def _aggregate(contacts):
     """(link, point, force) of a group of true contacts: force-weighted centroid, total force."""
-    if len(contacts) >= 8:
-        return _aggregate_np(contacts)
+    return _aggregate_rows(
+        [(c.link, c.point_world.tolist(), c.wrench_world[:3].tolist()) for c in contacts]
+    )
+
+
+def _aggregate_rows(rows):
+    """``_aggregate`` of (link, point [x, y, z], force [x, y, z]) rows of Python floats."""
+    if len(rows) >= 8:
+        return _aggregate_arrays(
+            [link for link, _, _ in rows],
+            np.array([p for _, p, _ in rows]),
+            np.array([f for _, _, f in rows]),
+        )
     # fewer than 8 terms: numpy sums them in order, so plain Python floats give the same bits
     fx = fy = fz = ws = px = py = pz = 0.0
     best, best_w, first = None, -1.0, True
-    for c in contacts:
-        x, y, z = c.wrench_world[:3].tolist()
+    for link, (a, b, d), (x, y, z) in rows:
         w = math.sqrt(x * x + y * y + z * z)
-        a, b, d = c.point_world.tolist()
         if first:
             fx, fy, fz, ws, px, py, pz = x, y, z, w, a * w, b * w, d * w
             first = False
@@ -113,22 +122,29 @@ def _aggregate(contacts):
             py += b * w
             pz += d * w
         if w > best_w:  # the first largest, as np.argmax
-            best, best_w = c, w
+            best, best_w = link, w
     if ws <= 0:
         return None
-    return best.link, np.array((px / ws, py / ws, pz / ws)), np.array((fx, fy, fz))
+    return best, np.array((px / ws, py / ws, pz / ws)), np.array((fx, fy, fz))
 
 
 def _aggregate_np(contacts):
     """``_aggregate`` on arrays (any number of contacts)."""
-    forces = np.array([c.wrench_world[:3] for c in contacts])
+    return _aggregate_arrays(
+        [c.link for c in contacts],
+        np.array([c.point_world for c in contacts]),
+        np.array([c.wrench_world[:3] for c in contacts]),
+    )
+
+
+def _aggregate_arrays(links: list, points: np.ndarray, forces: np.ndarray):
+    """``_aggregate`` of (k, 3) points and forces."""
     weights = np.sqrt((forces * forces).sum(axis=1))  # np.linalg.norm(axis=1)'s operations
     total = forces.sum(axis=0)
     if weights.sum() <= 0:
         return None
-    point = (np.array([c.point_world for c in contacts]) * weights[:, None]).sum(0) / weights.sum()
-    link = contacts[int(np.argmax(weights))].link
-    return link, point, total
+    point = (points * weights[:, None]).sum(0) / weights.sum()
+    return links[int(np.argmax(weights))], point, total
 
 
 class _Scorer:
@@ -156,7 +172,8 @@ class _Scorer:
         self.floor_links = floor_links
         self.body_of = body_of
         self.filt = np.zeros(robot.nv)
-        self.prev_true = np.zeros(robot.nv)
+        self.keep = 1.0 - self.kdt
+        self.prev_true_kdt = np.zeros(robot.nv)  # kdt times the previous tick's true force
         self.have_prev = False
         self.tmp = np.empty(robot.nv)
         self.obs_rel = 0.0
@@ -175,38 +192,46 @@ class _Scorer:
         """Score one tick: its measurement, the estimate it gave and the true external force."""
         filt, tmp = self.filt, self.tmp
         if self.have_prev:  # in place, the same operations as (1 - kdt) filt + kdt prev_true
-            filt *= 1.0 - self.kdt
-            np.multiply(self.prev_true, self.kdt, out=tmp)
-            filt += tmp
-        self.prev_true[:] = true_tau
+            filt *= self.keep
+            filt += self.prev_true_kdt
+        np.multiply(true_tau, self.kdt, out=self.prev_true_kdt)
         self.have_prev = True
         if e.valid and e.tau_ext is not None:
             np.subtract(e.tau_ext, filt, out=tmp)
-            self.obs_rel = max(self.obs_rel, _norm(tmp) / max(1.0, _norm(filt)))
+            # max() as comparisons (the same choice, without the builtin's call cost)
+            f_norm = _norm(filt)
+            rel = _norm(tmp) / (f_norm if f_norm > 1.0 else 1.0)  # / max(1.0, |filt|)
+            if rel > self.obs_rel:
+                self.obs_rel = rel
         events = self.events
-        # ---- truth per event
+        # ---- truth per event: (link, point, force, |force|)
         active: dict[str, tuple] = {}
         if self.need_contacts:
-            groups: dict[str, list] = {}
-            source_of = self.source_of
-            for c in self.sim.truth(floor=False).contacts:
-                name = source_of.get(c.source)
+            # per event, per F/T segment: the event's contact rows, in the order of the truth
+            groups: dict[str, dict[str, list]] = {}
+            source_of, link_segment = self.source_of, self.robot.link_segment
+            for source, link, p, f in self.sim.event_contact_rows():
+                name = source_of.get(source)
                 if name is not None:
-                    groups.setdefault(name, []).append(c)
-            link_segment = self.robot.link_segment
-            for name, cs in groups.items():
+                    per_seg = groups.setdefault(name, {})
+                    per_seg.setdefault(link_segment.get(link, ""), []).append((link, p, f))
+            for name, per_seg in groups.items():
                 # one F/T segment per event (a sensor sees only the resultant of its
                 # segment's contacts): the one carrying the largest force
-                per_seg: dict[str, list] = {}
-                for c in cs:
-                    per_seg.setdefault(link_segment.get(c.link, ""), []).append(c)
-                aggs = [a for a in map(_aggregate, per_seg.values()) if a is not None]
-                if aggs:
-                    active[name] = max(aggs, key=lambda a: _norm(a[2]))
+                best = None  # the first largest, as max()
+                for agg in map(_aggregate_rows, per_seg.values()):
+                    if agg is not None:
+                        fn = _norm(agg[2])
+                        if best is None or fn > best[3]:
+                            best = (*agg, fn)
+                if best is not None:
+                    active[name] = best
         # the simulation makes new point and force arrays every tick: no copies needed
         for link, p, f, name, _ in self.sim.applied_pushes():
-            if name in events and name not in active and _norm(f) > 0:
-                active[name] = (link, p, f)
+            if name in events and name not in active:
+                fn = _norm(f)
+                if fn > 0:
+                    active[name] = (link, p, f, fn)
         # onsets on the truth timeline
         t_now = m.t
         for name in active:
@@ -251,17 +276,17 @@ class _Scorer:
     def _match(self, e, t: float, t_now: float, active: dict, unexpected: list) -> None:
         """Greedy matching of estimated contacts to the active events, and their scores."""
         floor_links, seg_of, events = self.floor_links, self.seg_of, self.events
-        cands = [c for c in e.contacts if all(map(math.isfinite, c.point_world.tolist()))]
-        pairs = []
-        for name, (link, p, _) in active.items():
+        pairs = []  # (distance, event, estimated contact id, estimated contact)
+        for name, (link, p, _, _) in active.items():
             seg = seg_of(link)
-            allowed = [
-                c
-                for c in cands
-                if c.segment == seg and (c.link not in floor_links or link in floor_links)
-            ]
-            for c in allowed:
-                pairs.append((_norm(c.point_world - p), name, id(c), c))
+            on_floor_link = link in floor_links
+            for c in e.contacts:
+                if (
+                    c.segment == seg
+                    and (on_floor_link or c.link not in floor_links)
+                    and all(map(math.isfinite, c.point_world.tolist()))
+                ):
+                    pairs.append((_norm(c.point_world - p), name, id(c), c))
         pairs.sort(key=lambda x: x[0])
         used_c, used_e = set(), set()
         match = {}
@@ -273,19 +298,21 @@ class _Scorer:
             match[name] = (dist, c)
         settle = self.settle
         body_of = self.body_of
-        for name, (link, _, f) in active.items():
+        for name, (link, _, f, fn) in active.items():
             ev = events[name]
             ev.last = t
             ev.true_link_counts[link] += 1
-            fn = _norm(f)
-            ev.f_true_max = max(ev.f_true_max, fn)
+            if fn > ev.f_true_max:
+                ev.f_true_max = fn
             if ev.detect is None:
                 seg = seg_of(link)
                 if any(c.segment == seg for c in unexpected):
                     ev.detect = t_now
             mt = match.get(name)
             if mt is not None:
-                ev.f_est_max = max(ev.f_est_max, _norm(mt[1].wrench_world[:3]))
+                f_est = _norm(mt[1].wrench_world[:3])
+                if f_est > ev.f_est_max:
+                    ev.f_est_max = f_est
             if t < ev.onset + settle - 1e-9:
                 continue
             ev.f_true.append(fn)

@@ -166,18 +166,31 @@ class Simulation:
         self._warning_number = d.warning.number
         self._xpos_base = d.xpos[b.base_body]
         self._xmat_base = d.xmat[b.base_body]
+        self._R_base = self._xmat_base.reshape(3, 3)
+        self._standing = self.config.mode == "standing"
+        self._has_ft = len(self._ft_idx) > 0
         self._zero3 = np.zeros(3)
         self._wrench6 = np.zeros(6)
         # per geom, as Python lists (read per contact in plain Python)
         self._geom_kind = [b.env_kind.get(g, "floor") for g in range(m.ngeom)]
         self._geom_robot_list = [g in b.geom_link for g in range(m.ngeom)]
         self._geom_floor_list = [k == "floor" for k in self._geom_kind]
-        self._geom_event_list = [  # tables, impactors
-            not (r or f) for r, f in zip(self._geom_robot_list, self._geom_floor_list, strict=True)
-        ]
         self._geom_name = [m.geom(g).name for g in range(m.ngeom)]
+        # per geom pair [geom1][geom2] (nested lists, read per contact): None unless it is a
+        # robot-environment pair, else (robot geom, other geom, robot is geom2, other is floor)
+        self._pair_class = [
+            [self._classify_pair(g1, g2) for g2 in range(m.ngeom)] for g1 in range(m.ngeom)
+        ]
         self._link_names = tuple(b.body)
         self._link_bodies = np.array(list(b.body.values()), dtype=np.intp)
+
+    def _classify_pair(self, g1: int, g2: int):
+        """``_pair_class`` entry of a contact between geoms g1 and g2."""
+        r1, r2 = self._geom_robot_list[g1], self._geom_robot_list[g2]
+        if r1 == r2:  # robot-robot or environment-environment
+            return None
+        robot_geom, other = (g2, g1) if r2 else (g1, g2)
+        return (robot_geom, other, r2, self._geom_floor_list[other])
 
     # ------------------------------------------------------------------ setup
     def _initial_base_pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -304,7 +317,7 @@ class Simulation:
             self._launch_impacts(t)
         mujoco.mj_step1(m, d)
         if record:
-            R = self._xmat_base.reshape(3, 3).copy()
+            R = self._R_base.copy()
             q = self.bridge.q_pin(self._qpos)
             v = self.bridge.v_pin(self._qpos, self._qvel, R)
         tau = self.controller.torques(d, t)
@@ -332,15 +345,15 @@ class Simulation:
     def _check_fall(self, t: float) -> None:
         if self.fallen:
             return
-        bad = self._warning_number[_BADQACC] > 0 or not math.isfinite(self._qacc[0])
+        bad = self._warning_number.item(_BADQACC) > 0 or not math.isfinite(self._qacc.item(0))
         if bad:
             self.diverged = self.fallen = True
             self.events.append((t, "diverged", "MuJoCo reported a bad acceleration"))
             return
-        if self.config.mode != "standing":
+        if not self._standing:
             return
-        z = float(self._xpos_base[2])
-        up = float(self._xmat_base[8])
+        z = self._xpos_base.item(2)
+        up = self._xmat_base.item(8)
         if z < FALL_HEIGHT_RATIO * self._z0 or up < _FALL_UP_MIN:
             self.fallen = True
             self.events.append((t, "fall", f"base height {z:.3f} m, tilt cos {up:.2f}"))
@@ -457,7 +470,7 @@ class Simulation:
         if self._tick is None:
             raise RuntimeError("call step() before measurement()")
         t, q, v, tau, ft, _, _ = self._tick
-        ft_out = ft if ft.shape[0] else None
+        ft_out = ft if self._has_ft else None
         if noise and self._noise_active:
             if self._noise_cache is None:
                 self._noise_cache = self._noise.apply_all(q, v, tau, ft_out)
@@ -487,10 +500,12 @@ class Simulation:
             raise RuntimeError("call step() before true_tau_ext()")
         m, d = self.model, self.data
         _, _, _, _, _, R, applied = self._tick
-        f = self._qfrc_tmp
-        f[:] = self._qfrc_constraint
-        for _, p, force, _, body in applied:
-            mujoco.mj_applyFT(m, d, force, self._zero3, p, body, f)
+        f = self._qfrc_constraint
+        if applied:  # the pushes' generalized force on top, in a copy
+            f = self._qfrc_tmp
+            f[:] = self._qfrc_constraint
+            for _, p, force, _, body in applied:
+                mujoco.mj_applyFT(m, d, force, self._zero3, p, body, f)
         tau_ext = self.bridge.force_pin(f, R)
         if not self.built.free:
             # the mount: whatever else the base needs (rows without actuation: M a + b = f_ext)
@@ -558,60 +573,95 @@ class Simulation:
         self._truth_events = truth
         return truth
 
+    def event_contact_rows(self) -> list[tuple[str, str, list, list]]:
+        """The contacts of ``truth(floor=False)`` as plain rows, without building the truth.
+
+        Returns:
+            (source, link, point_world [x, y, z] [m], force_world [x, y, z] [N]) per contact, in
+            the order of ``truth(floor=False).contacts``, as Python floats (the same values):
+            what scoring reads, at a fraction of the cost of the TrueContact objects.
+        """
+        if self._tick is None:
+            raise RuntimeError("call step() before event_contact_rows()")
+        if not self.built.free:  # the mount, which balances every contact, comes from truth()
+            return [
+                (c.source, c.link, c.point_world.tolist(), c.wrench_world[:3].tolist())
+                for c in self.truth(floor=False).contacts
+            ]
+        rows = []
+        found = self._env_contact_arrays(False)
+        if found is not None:
+            sel, points, wrench = found
+            geom_link, name = self.built.geom_link, self._geom_name
+            for (robot_geom, other, _, _), p, f in zip(
+                sel, points.tolist(), wrench[:, :3].tolist(), strict=True
+            ):
+                rows.append((name[other], geom_link[robot_geom], p, f))
+        for link, p, force, push_name, _ in self._tick[6]:
+            rows.append((push_name, link, p.tolist(), force.tolist()))
+        return rows
+
     def _env_contacts(self, floor: bool) -> list[TrueContact]:
         """The robot's contacts with the environment in the last tick (MuJoCo contact forces)."""
+        found = self._env_contact_arrays(floor)
+        if found is None:
+            return []
+        sel, points, wrench = found
+        geom_link, kind, name = self.built.geom_link, self._geom_kind, self._geom_name
+        return [
+            TrueContact(
+                link=geom_link[robot_geom],
+                point_world=p,
+                wrench_world=w,
+                kind=kind[other],
+                source=name[other],
+            )
+            for (robot_geom, other, _, _), p, w in zip(sel, points, wrench, strict=True)
+        ]
+
+    def _env_contact_arrays(self, floor: bool):
+        """The robot-environment contacts of the last tick as arrays, or None without any.
+
+        Returns:
+            (sel, points, wrench): per contact its ``_pair_class`` entry (robot geom, other
+            geom, robot is geom2, other is the floor), the (k, 3) world points [m] and the
+            (k, 6) world wrenches on the robot (force [N], moment about the point [N m]).
+        """
         m, d = self.model, self.data
-        out: list[TrueContact] = []
         if d.ncon == 0:
-            return out
+            return None
         con = d.contact
-        pairs = con.geom.tolist()
-        if not floor:
-            is_event = self._geom_event_list
-            if not any(is_event[g1] or is_event[g2] for g1, g2 in pairs):
-                return out  # only robot-floor (and robot-robot) contacts this tick
-        is_robot, is_floor = self._geom_robot_list, self._geom_floor_list
-        efc = con.efc_address.tolist()
-        idx, sel = [], []  # contact index; (robot geom, other geom, robot is geom2)
-        for i, (g1, g2) in enumerate(pairs):
-            r2 = is_robot[g2]
-            if is_robot[g1] == r2 or efc[i] < 0:
-                continue
-            robot_geom, other = (g2, g1) if r2 else (g1, g2)
-            if not floor and is_floor[other]:
-                continue
-            idx.append(i)
-            sel.append((robot_geom, other, r2))
+        pair_class = self._pair_class
+        idx, sel = [], []  # contact index; its pair_class entry
+        for i, (g1, g2) in enumerate(con.geom.tolist()):
+            entry = pair_class[g1][g2]
+            if entry is not None and (floor or not entry[3]):
+                idx.append(i)
+                sel.append(entry)
+        if idx:  # contacts kept out of the constraint carry no force
+            efc = con.efc_address
+            keep = [j for j, i in enumerate(idx) if efc[i] >= 0]
+            if len(keep) < len(idx):
+                idx = [idx[j] for j in keep]
+                sel = [sel[j] for j in keep]
         k = len(idx)
         if k == 0:
-            return out
+            return None
         wrench = np.empty((k, 6))
         for j, i in enumerate(idx):
             mujoco.mj_contactForce(m, d, i, wrench[j])  # contact frame: normal, t1, t2
         # rotate to world (frame rows are the contact axes): frame.T @ w for the force and the
         # moment as the two columns of one batched product (the same operations per element)
-        frame_t = con.frame[idx].reshape(k, 3, 3).transpose(0, 2, 1)
+        frame_t = con.frame.take(idx, axis=0).reshape(k, 3, 3).transpose(0, 2, 1)
         wrench = (
             np.matmul(frame_t, wrench.reshape(k, 2, 3).transpose(0, 2, 1))
             .transpose(0, 2, 1)
             .reshape(k, 6)
         )
-        points = con.pos[idx]
-        geom_link, kind, name = self.built.geom_link, self._geom_kind, self._geom_name
-        for j, (robot_geom, other, r2) in enumerate(sel):
-            w = wrench[j]
-            if not r2:
-                w *= -1.0  # the force acts from geom1 on geom2: flip for geom1
-            out.append(
-                TrueContact(
-                    link=geom_link[robot_geom],
-                    point_world=points[j],
-                    wrench_world=w,
-                    kind=kind[other],
-                    source=name[other],
-                )
-            )
-        return out
+        for j, entry in enumerate(sel):
+            if not entry[2]:
+                wrench[j] *= -1.0  # the force acts from geom1 on geom2: flip for geom1
+        return sel, con.pos.take(idx, axis=0), wrench
 
     def _base_rows_rnea(self) -> np.ndarray:
         """(6,) base rows of M(q) a + b(q, v) of the last tick (fixed mode: v, a of the base 0)."""
