@@ -184,7 +184,6 @@ class StandingController:
         self.torque_limits = torque_limits
         self.balance = self.contact_ff and balance
         self._feet = [int(m.site_bodyid[s_]) for s_ in self.sites]
-        self._feet_idx = np.array(self._feet, dtype=np.intp)
         self._foot_wrench = None
         # views into jc that mj_jacSite writes directly (rows are (3, nv) blocks when the
         # robot has all the dofs), and jc's base columns
@@ -217,7 +216,7 @@ class StandingController:
         self._com_b0 = data.subtree_com[b0]
         self._linvel_b0 = data.subtree_linvel[b0]
         self._angmom_b0 = data.subtree_angmom[b0]
-        self._cfrc = data.cfrc_ext
+        self._cfrc_feet = [data.cfrc_ext[b] for b in self._feet]  # row views, per foot
 
     # ------------------------------------------------------------------ balance: setup
     def _setup_balance(self, built, data, robot, sim_data, full) -> None:
@@ -335,7 +334,8 @@ class StandingController:
                 jid = m.joint(robot.joint_names[i]).id
                 a, anchor = data.xaxis[jid], data.xanchor[jid]
                 rows = (np.cross(centre - anchor, a), np.cross(half_x, a), np.cross(half_y, a))
-                out.append((int(i), k, *(tuple(float(x) for x in r) for r in rows)))
+                # flat: (joint, foot, w0 (3), wx (3), wy (3)), unpacked in one go per tick
+                out.append((int(i), k, *(float(x) for r in rows for x in r)))
         self._ankles = tuple(out)
         self.ankle_idx = np.array([a[0] for a in out])
 
@@ -352,7 +352,7 @@ class StandingController:
         cx, _, cz = self._com_b0.tolist()
         vx, vy, _ = self._linvel_b0.tolist()
         lx, ly, _ = self._angmom_b0.tolist()
-        foot_wrench = self._cfrc[self._feet_idx].tolist()
+        foot_wrench = [row.tolist() for row in self._cfrc_feet]
         self._foot_wrench = foot_wrench
         tx = ty = fx = fy = fz = 0.0
         for w in foot_wrench:
@@ -388,10 +388,10 @@ class StandingController:
         xi = cx + vx / omega + (omega / mg) * ly + kap * h
         need = xi + (dcm_gain / omega) * (xi - self._com_ref_x) + d0
         lo, hi = self.support_x
-        h_req = (need - min(max(need, lo), hi)) / kap
-        p = min(max(need - kap * h, lo), hi)
+        h_req = (need - _clamp(need, lo, hi)) / kap
+        p = _clamp(need - kap * h, lo, hi)
         # trunk pitch: towards the angular displacement the soles cannot carry
-        th_des = min(max((h_req - b_d * dx) / b_t, -tmax), tmax)
+        th_des = _clamp((h_req - b_d * dx) / b_t, -tmax, tmax)
         th_acc = wt * wt * (th_des - th) - 2.0 * wt * thd
         # COM acceleration physics gives for this CoP and trunk motion (LIPM + flywheel)
         mz = mass * cz
@@ -407,17 +407,18 @@ class StandingController:
         dxd += dt * dxdd
         thd += dt * thdd
         lim_x, lim_y, lim_t = self._limit
-        dx = min(max(dx + dt * dxd, -lim_x), lim_x)
-        th = min(max(th + dt * thd, -lim_t), lim_t)
+        dx = _clamp(dx + dt * dxd, -lim_x, lim_x)
+        th = _clamp(th + dt * thd, -lim_t, lim_t)
         # anti-windup: the sagittal references stay near where the robot is
         mdx, mth = (self._sag_pinv @ q_err).tolist()
         wx, wth = self._windup
-        dx = min(max(dx, -mdx - wx), -mdx + wx)
-        th = min(max(th, -mth - wth), -mth + wth)
+        dx = _clamp(dx, -mdx - wx, -mdx + wx)
+        th = _clamp(th, -mth - wth, -mth + wth)
         # ---- lateral: lean the pelvis against the disturbance, critically damped
-        target = -math.copysign(max(abs(d1) - deadband, 0.0), d1)
+        excess = abs(d1) - deadband
+        target = -math.copysign(0.0 if 0.0 > excess else excess, d1)  # max(excess, 0.0)
         dyd += dt * (w * w * (target - dy) - 2.0 * w * dyd)
-        dy = min(max(dy + dt * dyd, -lim_y), lim_y)
+        dy = _clamp(dy + dt * dyd, -lim_y, lim_y)
         self._task_state = (dx, dy, th, dxd, thd, dxdd, thdd, dyd)
         self._state[:] = (dx, dy, th, dxd, thd, dxdd, thdd)
         self.disturbance = (d0, d1)
@@ -425,16 +426,25 @@ class StandingController:
     def _limit_ankles(self, tau: np.ndarray) -> None:
         """Clamp the ankle torques to what the soles can carry (the feet stay flat)."""
         floor = self._ankle_floor
+        neg_floor = -floor
         wrench = self._foot_wrench
-        for i, k, (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) in self._ankles:
+        for i, k, a0, a1, a2, b0, b1, b2, c0, c1, c2 in self._ankles:
             _, _, _, fx, fy, fz = wrench[k]
             t0 = fx * a0 + fy * a1 + fz * a2
             r = abs(fx * b0 + fy * b1 + fz * b2) + abs(fx * c0 + fy * c1 + fz * c2)
             v = tau.item(i)
-            lo, hi = min(t0 - r, -floor), max(t0 + r, floor)
+            # the bounds lo = min(t0 - r, -floor), hi = max(t0 + r, floor), as plain comparisons
+            # (the same choice as min / max, without their call cost)
+            lo = t0 - r
+            if neg_floor < lo:
+                lo = neg_floor
             if v < lo:
                 tau[i] = lo
-            elif v > hi:
+                continue
+            hi = t0 + r
+            if floor > hi:
+                hi = floor
+            if v > hi:
                 tau[i] = hi
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -503,6 +513,13 @@ class StandingController:
         if self.torque_limits:
             np.clip(tau, -b.effort, b.effort, out=tau)
         return tau
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """``min(max(x, lo), hi)``, the same choice in every case (NaN, lo > hi), without the cost of
+    the two builtin calls (a fifth of it: the balance clamps nine times per tick)."""
+    y = lo if lo > x else x
+    return hi if hi < y else y
 
 
 def _depth(m: mujoco.MjModel, body: int) -> int:
