@@ -287,7 +287,8 @@ class _Scorer:
                     and all(map(math.isfinite, c.point_world.tolist()))
                 ):
                     pairs.append((_norm(c.point_world - p), name, id(c), c))
-        pairs.sort(key=lambda x: x[0])
+        if len(pairs) > 1:
+            pairs.sort(key=lambda x: x[0])  # stable: ties in the order found
         used_c, used_e = set(), set()
         match = {}
         for dist, name, cid, c in pairs:

@@ -639,7 +639,7 @@ class Simulation:
                 idx.append(i)
                 sel.append(entry)
         if idx:  # contacts kept out of the constraint carry no force
-            efc = con.efc_address
+            efc = con.efc_address.tolist()
             keep = [j for j, i in enumerate(idx) if efc[i] >= 0]
             if len(keep) < len(idx):
                 idx = [idx[j] for j in keep]
