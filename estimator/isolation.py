@@ -32,6 +32,7 @@ from .types import ContactEstimate, EstimatorConfig
 _NO_HIT = (math.inf, -1)
 _PARALLEL = 1e-12  # |n . d| below this: the line is parallel to the face
 _FEASIBLE = 1e-12  # [m] slack of the feasibility test of a candidate entry point
+_WALK_STEPS = 6  # facets tried across the surface from the remembered entry face
 _BOUND_SLACK = 1e-9  # [m] rounding margin of a bounding-sphere entry taken as a lower bound
 
 
@@ -349,10 +350,14 @@ class Isolator:
         - a hit entered through face a: if the line still enters through a and that entry
           point lies on facet a, it is the entry (a feasible point on an entering face has the
           largest entering lambda). On the plane of a, "on the facet" is the half-spaces of
-          a's neighbours: three rows for a triangle, instead of every row;
+          a's neighbours: three rows for a triangle, instead of every row. When the point lies
+          beyond a's edge with neighbour k (the most violated), the line has most likely
+          moved on to enter through k: k is tried the same way, for a few steps across the
+          surface (noisy wrenches move the line over several small facets per sample);
         - a miss had entering face a beyond leaving face b: if still lambda_a > lambda_b, the
           line misses (the entry is at least lambda_a, the exit at most lambda_b).
-        Otherwise the full interval over all faces decides, and its deciding faces are kept.
+        Every answer from these checks is certified by them; otherwise the full interval over
+        all faces decides, and its deciding faces are kept.
         """
         x, y, z, u, v, w = line
         memo = self._entry_face.get(i)
@@ -374,10 +379,13 @@ class Isolator:
                         return lam
                 else:
                     px, py, pz = x + lam * u, y + lam * v, z + lam * w
-                    for n0, n1, n2, o in rows:
+                    for n0, n1, n2, o, _ in rows:
                         if n0 * px + n1 * py + n2 * pz > o:
                             break
                     else:
+                        return lam
+                    lam = self._walk(i, halfspaces, rows, lam, line)
+                    if lam is not None:
                         return lam
         normals, offsets, _, _ = halfspaces
         denom = normals @ np.array(line[3:])
@@ -401,9 +409,33 @@ class Isolator:
         self._entry_face[i] = self._memo(i, a, -1, halfspaces)
         return lam_enter
 
+    def _walk(self, i: int, halfspaces, rows: tuple, lam: float, line: tuple) -> float | None:
+        """From an entering face whose entry point (at ``lam``) lies off its facet, across the
+        edge the point is furthest beyond, for up to ``_WALK_STEPS`` facets: the entry when an
+        entering face's entry point lies on its facet (then remembered), else None."""
+        x, y, z, u, v, w = line
+        for _ in range(_WALK_STEPS):
+            px, py, pz = x + lam * u, y + lam * v, z + lam * w
+            worst, across = 0.0, -1
+            for n0, n1, n2, o, k in rows:
+                excess = n0 * px + n1 * py + n2 * pz - o
+                if excess > worst:
+                    worst, across = excess, k
+            if across < 0:
+                return lam
+            memo = self._memo(i, across, -1, halfspaces)
+            (a0, a1, a2, oa), _, rows = memo
+            da = a0 * u + a1 * v + a2 * w
+            if da >= -_PARALLEL:
+                return None  # not an entering face
+            lam = (oa - (a0 * x + a1 * y + a2 * z)) / da
+            self._entry_face[i] = memo
+        return None
+
     def _memo(self, i: int, a: int, b: int, halfspaces) -> tuple:
         """The memo of a decision of piece i: face a's row and, for a miss (b >= 0), face b's
-        row, or for a hit the rows of a's neighbours (offsets with the feasibility slack)."""
+        row, or for a hit the rows of a's neighbours (offsets with the feasibility slack, then
+        the neighbour's index)."""
         key = (i, a, b)
         memo = self._memos.get(key)
         if memo is None:
@@ -414,7 +446,9 @@ class Isolator:
             elif neighbours is None:
                 memo = (row_a, True, None)
             else:
-                rows = tuple((*normals[k].tolist(), float(offsets_slack[k])) for k in neighbours[a])
+                rows = tuple(
+                    (*normals[k].tolist(), float(offsets_slack[k]), k) for k in neighbours[a]
+                )
                 memo = (row_a, True, rows)
             if len(self._memos) >= 65536:
                 self._memos.clear()

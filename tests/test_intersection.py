@@ -33,7 +33,16 @@ def test_best_first_search_finds_the_nearest_accepted_entry(talos_paper, segment
     else:
         piece_ids = iso.segment_pieces[segment]
     bodies = sorted({iso.pieces[i].joint_id for i in piece_ids})
-    hits = misses = vetoed = 0
+    hits = misses = vetoed = walked = 0
+    walk = iso._walk
+
+    def counting_walk(*args):
+        nonlocal walked
+        lam = walk(*args)
+        walked += lam is not None
+        return lam
+
+    iso._walk = counting_walk
     for _ in range(6):
         iso.update_kinematics(random_configuration(robot, rng))
         for _ in range(25):
@@ -45,9 +54,9 @@ def test_best_first_search_finds_the_nearest_accepted_entry(talos_paper, segment
             x0 = centre + rng.normal(scale=0.03, size=3) - rng.uniform(0.2, 1.0) * d
             veto = set(rng.choice(bodies, size=max(1, len(bodies) // 3), replace=False).tolist())
             for accept in (None, lambda b, veto=veto: b not in veto):
-                # twice, the second time along a slightly moved line: the per-piece memo of
-                # the deciding faces is then in use
-                for shift in (0.0, 1e-4):
+                # again along slightly moved lines: the per-piece memo of the deciding faces
+                # is then in use, and the walk from the remembered face to the next ones
+                for shift in (0.0, 1e-4, 1e-3):
                     x = x0 + shift * rng.normal(size=3)
                     got = iso.intersect(x, d, piece_ids, accept)
                     want = _brute_force(iso, x, d, piece_ids, accept)
@@ -60,8 +69,9 @@ def test_best_first_search_finds_the_nearest_accepted_entry(talos_paper, segment
                     vetoed += accept is not None and want != _brute_force(
                         iso, x, d, piece_ids, None
                     )
-    # the lines exercise every outcome: hits, misses and hits that a veto moved further out
-    assert hits > 50 and misses > 5 and vetoed > 5
+    # the lines exercise every outcome: hits, misses, hits that a veto moved further out, and
+    # entries found by walking from the remembered face
+    assert hits > 50 and misses > 5 and vetoed > 5 and walked > 5
 
 
 def _on_facet_tests(normals, offsets, neighbours, rng, n_points=4):
