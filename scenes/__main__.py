@@ -1,5 +1,6 @@
 """Command line: ``python -m scenes run FILE.toml [--json OUT] [--trace OUT.npz]`` or ``--all``;
-``python -m scenes bench [FILE.toml ...] [--all]``: CPU microseconds per tick for each part."""
+``python -m scenes bench [FILE.toml ...] [--all] [--rounds N]``: CPU microseconds per tick for each
+part."""
 
 from __future__ import annotations
 
@@ -34,6 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     bench.add_argument("--all", action="store_true", help="every shipped scenario")
     bench.add_argument("--duration", type=float, help="shorten each run to this many seconds")
+    bench.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="plain runs per scenario, one per round over all of them; the best round's "
+        "figures are shown, with the median (default 1)",
+    )
     bench.add_argument("--json", help="write the figures as JSON to this file")
     args = parser.parse_args(argv)
     if args.command == "bench":
@@ -92,6 +100,8 @@ def _bench(args, parser) -> int:
 
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration must be > 0, got {args.duration}")
+    if args.rounds < 1:
+        parser.error(f"--rounds must be at least 1, got {args.rounds}")
     if args.all:
         files = [str(p) for p in shipped_scenarios()]
     else:
@@ -105,10 +115,18 @@ def _bench(args, parser) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         print(f"  {rows[-1]['scenario']}: {rows[-1]['plain_us_per_tick']:.0f} us/tick", flush=True)
+    for k in range(1, args.rounds):
+        print(f"  round {k + 1} of {args.rounds}", flush=True)
+        for f, row in zip(files, rows, strict=True):
+            bench.add_plain_run(row, f, duration=args.duration)
     print(bench.format_table(rows, overhead))
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"rows": rows, "timer_overhead_us": list(overhead)}, fh, indent=2)
+            json.dump(
+                {"rows": rows, "timer_overhead_us": list(overhead), "rounds": args.rounds},
+                fh,
+                indent=2,
+            )
     return 0
 
 

@@ -1,22 +1,26 @@
 """Where a headless scenario run spends its time: CPU microseconds per tick for each part.
 
-    python -m scenes bench [FILE.toml ...] [--all] [--duration S] [--json OUT]
+    python -m scenes bench [FILE.toml ...] [--all] [--duration S] [--rounds N] [--json OUT]
 
 Each scenario runs twice through ``run_scenario``: once plain, for the real-time factor (simulated
 time over the CPU time of the loop, and over its wall time), and once with every part of the
-tick wrapped in a CPU timer (``time.process_time``), for the breakdown. A part's figure is its
-exclusive time (its timed children subtracted): "mj_step" is mj_step1 + mj_step2 (+
-mj_rnePostConstraint), "sim_step" the rest of ``Simulation.step`` (state copies, fall check),
-"bridge" the measurement (state maps, noise, copies), "truth" the true external forces and
-contacts, "runner" the scoring and trace recording, "loop" what is left of the loop (push
-scheduling, calls). The timers' own cost, calibrated on a no-op, is taken out of each part, so
-the instrumented "sum" should come close to the plain run. The figures are for this machine
-and its load at the time; compare parts within one run, never assert on them.
+tick wrapped in a CPU timer (``time.process_time``), for the breakdown. With ``--rounds N`` the
+plain runs are repeated, every scenario once per round (so a slow spell of a shared machine
+falls on one round of every scenario rather than on every run of one), and the plain figures
+are the best round's, with the median beside them. A part's figure is its exclusive time (its
+timed children subtracted): "mj_step" is mj_step1 + mj_step2 (+ mj_rnePostConstraint),
+"sim_step" the rest of ``Simulation.step`` (state copies, fall check), "bridge" the measurement
+(state maps, noise, copies), "truth" the true external forces and contacts, "runner" the
+scoring and trace recording, "loop" what is left of the loop (push scheduling, calls). The
+timers' own cost, calibrated on a no-op, is taken out of each part, so the instrumented "sum"
+should come close to the plain run. The figures are for this machine and its load at the time;
+compare parts within one run, never assert on them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import statistics
 import time
 from collections import defaultdict
 
@@ -172,6 +176,7 @@ def bench_scenario(path, duration: float | None = None, overhead=None) -> dict:
     """Plain and instrumented run of one scenario; per-part microseconds per tick.
 
     The timers' own cost (``overhead`` = ``timer_overhead_us()``) is taken out of each part.
+    ``add_plain_run`` adds further plain runs to the figures.
     """
     inside, outside = timer_overhead_us() if overhead is None else overhead
     sc = load_scenario(path, duration=duration)
@@ -194,11 +199,45 @@ def bench_scenario(path, duration: float | None = None, overhead=None) -> dict:
         "us_per_tick": us,
         "instrumented_us_per_tick": total_us,
         "plain_us_per_tick": 1e6 * plain["cpu_time_s"] / ticks,
-        "rtf_cpu": plain["sim_time_s"] / plain["cpu_time_s"] if plain["cpu_time_s"] else 0.0,
+        "rtf_cpu": _rtf(plain),
         "rtf_wall": plain["rtf"],
         "timed_calls_per_tick": n_calls / ticks,
         "passed": bool(plain["passed"] and timed["passed"]),
+        "plain_runs": [_plain_figures(plain, ticks)],
+        "plain_us_per_tick_median": 1e6 * plain["cpu_time_s"] / ticks,
+        "rtf_cpu_median": _rtf(plain),
     }
+
+
+def _rtf(report: dict) -> float:
+    """Simulated time over the CPU time of a run's loop."""
+    cpu = report["cpu_time_s"]
+    return report["sim_time_s"] / cpu if cpu else 0.0
+
+
+def _plain_figures(report: dict, ticks: int) -> dict:
+    return {
+        "us_per_tick": 1e6 * report["cpu_time_s"] / ticks,
+        "rtf_cpu": _rtf(report),
+        "rtf_wall": report["rtf"],
+    }
+
+
+def add_plain_run(row: dict, path, duration: float | None = None) -> None:
+    """One more plain run of the row's scenario: the plain figures become the best run's
+    (least CPU per tick), with the median of all runs beside them."""
+    plain = runner_mod.run_scenario(load_scenario(path, duration=duration))
+    row["passed"] = bool(row["passed"] and plain["passed"])
+    runs = row["plain_runs"]
+    runs.append(_plain_figures(plain, row["ticks"]))
+    best = min(runs, key=lambda r: r["us_per_tick"])
+    row["plain_us_per_tick"], row["rtf_cpu"], row["rtf_wall"] = (
+        best["us_per_tick"],
+        best["rtf_cpu"],
+        best["rtf_wall"],
+    )
+    row["plain_us_per_tick_median"] = statistics.median(r["us_per_tick"] for r in runs)
+    row["rtf_cpu_median"] = statistics.median(r["rtf_cpu"] for r in runs)
 
 
 def resolve(names) -> list[str]:
@@ -209,19 +248,20 @@ def resolve(names) -> list[str]:
 
 def format_table(rows: list[dict], overhead: tuple[float, float]) -> str:
     head = f"{'scenario':<18}" + "".join(f"{p:>11}" for p in PARTS)
-    head += f"{'sum':>8}{'plain':>8}{'rtf cpu':>9}{'rtf wall':>9}"
+    head += f"{'sum':>8}{'plain':>8}{'rtf cpu':>9}{'rtf med':>9}{'rtf wall':>9}"
     lines = ["CPU microseconds per tick (exclusive time per part, timer cost taken out)", head]
     for r in rows:
         us = r["us_per_tick"]
         line = f"{r['scenario']:<18}" + "".join(f"{us[p]:>11.1f}" for p in PARTS)
         line += f"{r['instrumented_us_per_tick']:>8.0f}{r['plain_us_per_tick']:>8.0f}"
-        line += f"{r['rtf_cpu']:>9.2f}{r['rtf_wall']:>9.2f}"
+        line += f"{r['rtf_cpu']:>9.2f}{r['rtf_cpu_median']:>9.2f}{r['rtf_wall']:>9.2f}"
         if not r["passed"]:
             line += "  (scenario FAILED)"
         lines.append(line)
     lines.append(
         f"timers: {overhead[0]:.2f} us inside + {overhead[1]:.2f} us outside per wrapped call, "
-        "taken out of 'sum'; 'plain' is the uninstrumented run; rtf cpu = simulated time / CPU "
-        "time of the plain run's loop, rtf wall = the runner's figure"
+        "taken out of 'sum'; 'plain' is the uninstrumented run (the best of the rounds); rtf cpu "
+        "= simulated time / CPU time of that run's loop, rtf med = the median over the rounds, "
+        "rtf wall = the runner's figure"
     )
     return "\n".join(lines)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from scenes.__main__ import main
 from scenes.bench import PARTS
 
@@ -19,3 +21,24 @@ def test_bench_prints_and_writes_every_part(tmp_path, capsys):
     assert set(row["us_per_tick"]) == set(PARTS)
     assert all(v >= 0.0 for v in row["us_per_tick"].values())
     assert row["us_per_tick"]["estimator"] > 0.0 and row["us_per_tick"]["mj_step"] > 0.0
+
+
+def test_bench_rounds_report_the_best_and_the_median_plain_run(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    args = ["bench", "push_torso", "--duration", "0.03", "--rounds", "3", "--json", str(out)]
+    assert main(args) == 0
+    assert "rtf med" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    (row,) = data["rows"]
+    assert data["rounds"] == 3 and len(row["plain_runs"]) == 3
+    costs = sorted(r["us_per_tick"] for r in row["plain_runs"])
+    assert row["plain_us_per_tick"] == costs[0]
+    assert row["plain_us_per_tick_median"] == costs[1]
+    best = min(row["plain_runs"], key=lambda r: r["us_per_tick"])
+    assert row["rtf_cpu"] == best["rtf_cpu"] and row["rtf_wall"] == best["rtf_wall"]
+
+
+def test_bench_rejects_fewer_than_one_round(capsys):
+    with pytest.raises(SystemExit):
+        main(["bench", "push_torso", "--rounds", "0"])
+    assert "--rounds must be at least 1, got 0" in capsys.readouterr().err
