@@ -1,6 +1,6 @@
 """Speed of the estimator, measured against the raw Pinocchio kernels it needs.
 
-    python -m estimator.bench --robot talos [--json PATH] [--samples N]
+    python -m estimator.bench --robot talos [--json PATH] [--samples N] [--rounds R]
 
 Prints median and p99 microseconds per call for the observer (its RNEA on the model split at
 the F/T sensors, as in the tick), load compensation (every sensor's subtree wrench in the world
@@ -11,6 +11,11 @@ tick needs (crba + rnea + computeJointJacobians), with the ratio tick / floor. A
 from one run on this machine, so compare the ratios rather than absolute numbers across machines.
 Besides wall-clock median and p99 it prints the median CPU time of the measuring thread per call
 ("cpu med"), which other processes on a shared machine do not inflate.
+
+The figures are measured in ``R`` rounds, each figure's ``N / R`` calls once per round in turn,
+and the statistics are over all ``N`` calls: a slow spell of a shared machine (they last seconds
+here, longer than one figure's calls) then lands on every figure alike instead of on whichever
+was being measured at the time.
 """
 
 from __future__ import annotations
@@ -43,28 +48,41 @@ FIGURES = (
 )
 
 
-def _time(fn, samples: int, warmup: int = 50) -> dict:
-    """Wall-clock median and p99 per call, and the median CPU time of this thread per call.
+def _time_rounds(fns: dict, samples: int, rounds: int, warmup: int = 50) -> dict:
+    """Per callable: wall-clock median and p99 per call, and the median CPU time of this
+    thread per call, over ``samples`` calls (rounded up to a multiple of ``rounds``) made in
+    ``rounds`` rounds (every callable's share of calls once per round, in turn).
 
     The CPU figure leaves out the time the process waited for a core, so it stays meaningful
     on a machine shared with other work; the wall-clock figures are what a real-time loop sees.
     """
-    for _ in range(warmup):
-        fn()
-    out = np.empty(samples)
-    cpu = np.empty(samples)
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    per_round = -(-samples // rounds)
+    wall = {key: [] for key in fns}
+    cpu = {key: [] for key in fns}
     clock, cpu_clock = time.perf_counter, time.thread_time
-    for i in range(samples):
-        c0 = cpu_clock()
-        t0 = clock()
-        fn()
-        out[i] = clock() - t0
-        cpu[i] = cpu_clock() - c0
-    return {
-        "median_us": float(np.median(out) * 1e6),
-        "p99_us": float(np.percentile(out, 99) * 1e6),
-        "cpu_median_us": float(np.median(cpu) * 1e6),
-    }
+    for _ in range(rounds):
+        for key, fn in fns.items():
+            w, c = np.empty(per_round), np.empty(per_round)
+            for i in range(per_round):
+                c0 = cpu_clock()
+                t0 = clock()
+                fn()
+                w[i] = clock() - t0
+                c[i] = cpu_clock() - c0
+            wall[key].append(w)
+            cpu[key].append(c)
+    out = {}
+    for key in fns:
+        w, c = np.concatenate(wall[key]), np.concatenate(cpu[key])
+        out[key] = {
+            "median_us": float(np.median(w) * 1e6),
+            "p99_us": float(np.percentile(w, 99) * 1e6),
+            "cpu_median_us": float(np.median(c) * 1e6),
+        }
+    return out
 
 
 def _stream(est: Estimator, q, tau, ft):
@@ -81,7 +99,9 @@ def _stream(est: Estimator, q, tau, ft):
     return tick
 
 
-def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> dict:
+def run_bench(
+    robot_name: str = "talos", samples: int = 3000, seed: int = 0, rounds: int = 10
+) -> dict:
     """Measure every figure; returns the JSON dict."""
     robot = load_robot(robot_name, sensors="paper")
     feet = tuple(link for link, _ in robot.end_effectors[:2])
@@ -97,7 +117,9 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
         sampler.end_effector_contact(rng, link, p, scale=(10.0, 20.0))
         for link, p in robot.end_effectors[2:]
     ]
-    results: dict = {"robot": robot_name, "samples": samples}
+    results: dict = {"robot": robot_name, "samples": samples, "rounds": rounds}
+    fns: dict = {}  # figure -> callable, measured together below
+    described: dict = {}
 
     situations = [
         ("tick_no_contact", feet, [], lambda e: [c.kind for c in e.contacts]),
@@ -114,8 +136,8 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
         tick = _stream(Estimator(robot, EstimatorConfig(known_contacts=known)), q_s, tau_s, ft_s)
         for _ in range(100):
             e = tick()
-        results[key] = _time(tick, samples)
-        results[key]["contacts"] = describe(e)
+        fns[key] = tick
+        described[key] = describe(e)
 
     q, tau, _, ft = static_standing(robot, q0)
     est = Estimator(robot, EstimatorConfig(known_contacts=feet))
@@ -132,9 +154,10 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
         k["i"] += 1
         obs.update(k["i"] * 1e-3, q, v0, tau_full)
 
-    results["observer"] = _time(observe, samples)
+    fns["observer"] = observe
+    # (the observer's RNEA, which the compensation reads, runs at the same q with v = a = 0)
     split.rnea(q, v0, v0)
-    results["compensation"] = _time(lambda: split.external_subtree_world(ft), samples)
+    fns["compensation"] = lambda: split.external_subtree_world(ft)
     analyser = est._analyser
     seg = np.zeros((len(robot.sensors), 6))
     tau_res = tau_full.copy()
@@ -144,7 +167,7 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
         analyser.detect_rows(tau_res)
         analyser.detect_segments(seg)
 
-    results["detection"] = _time(detect, samples)
+    fns["detection"] = detect
     model, data = robot.model, robot.model.createData()
 
     def floor():
@@ -152,7 +175,11 @@ def run_bench(robot_name: str = "talos", samples: int = 3000, seed: int = 0) -> 
         pin.rnea(model, data, q, v0, v0)
         pin.computeJointJacobians(model, data, q)
 
-    results["floor"] = _time(floor, samples)
+    fns["floor"] = floor
+    results.update(_time_rounds(fns, samples, rounds))
+    results["samples"] = -(-samples // rounds) * rounds  # as measured
+    for key, contacts in described.items():
+        results[key]["contacts"] = contacts
     fl = results["floor"]["median_us"]
     for key in ("tick_no_contact", "tick_one_contact", "tick_manip"):
         results[key]["ratio_to_floor"] = results[key]["median_us"] / fl
@@ -163,14 +190,25 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m estimator.bench", description=__doc__)
     parser.add_argument("--robot", default="talos")
     parser.add_argument("--json", default=None, help="write the figures to this JSON file")
-    parser.add_argument("--samples", type=int, default=3000)
+    parser.add_argument("--samples", type=int, default=3000, help="calls per figure")
+    parser.add_argument(
+        "--rounds", type=int, default=10, help="rounds the calls are spread over (default 10)"
+    )
     args = parser.parse_args(argv)
+    if args.samples < 1 or not 1 <= args.rounds <= args.samples:
+        parser.error(
+            f"--samples must be at least 1 and --rounds in [1, samples], got samples "
+            f"{args.samples}, rounds {args.rounds}"
+        )
     try:
-        res = run_bench(args.robot, samples=args.samples)
+        res = run_bench(args.robot, samples=args.samples, rounds=args.rounds)
     except EstimatorError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"robot {args.robot}, {args.samples} samples per figure (microseconds per call)")
+    print(
+        f"robot {args.robot}, {res['samples']} samples per figure in {args.rounds} rounds "
+        "(microseconds per call)"
+    )
     print(f"{'figure':<18}{'median':>10}{'p99':>10}{'cpu med':>10}{'x floor':>9}  notes")
     for key in FIGURES:
         r = res[key]

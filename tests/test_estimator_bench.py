@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from estimator.bench import FIGURES, main, run_bench
 
 
@@ -13,5 +15,14 @@ def test_bench_measures_every_figure_on_the_situations_it_names(tmp_path):
     assert len(one) == 3 and one[2].startswith("arm_left")
     assert len(res["tick_manip"]["contacts"]) == 5
     out = tmp_path / "bench.json"
-    assert main(["--robot", "talos", "--samples", "20", "--json", str(out)]) == 0
-    assert set(FIGURES) <= set(json.loads(out.read_text()))
+    assert main(["--robot", "talos", "--samples", "20", "--rounds", "3", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert set(FIGURES) <= set(data)
+    # the calls are spread over the rounds: 20 rounded up to 3 rounds of 7
+    assert data["rounds"] == 3 and data["samples"] == 21
+
+
+def test_bench_rejects_more_rounds_than_samples(capsys):
+    with pytest.raises(SystemExit):
+        main(["--samples", "5", "--rounds", "6"])
+    assert "--rounds in [1, samples]" in capsys.readouterr().err
