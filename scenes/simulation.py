@@ -170,7 +170,6 @@ class Simulation:
         self._standing = self.config.mode == "standing"
         self._has_ft = len(self._ft_idx) > 0
         self._zero3 = np.zeros(3)
-        self._wrench6 = np.zeros(6)
         # per geom, as Python lists (read per contact in plain Python)
         self._geom_kind = [b.env_kind.get(g, "floor") for g in range(m.ngeom)]
         self._geom_robot_list = [g in b.geom_link for g in range(m.ngeom)]
