@@ -425,6 +425,8 @@ class Isolator:
                 return lam
             memo = self._memo(i, across, -1, halfspaces)
             (a0, a1, a2, oa), _, rows = memo
+            if rows is None:
+                return None  # a facet checked by all rows: the full interval decides
             da = a0 * u + a1 * v + a2 * w
             if da >= -_PARALLEL:
                 return None  # not an entering face
@@ -434,21 +436,25 @@ class Isolator:
 
     def _memo(self, i: int, a: int, b: int, halfspaces) -> tuple:
         """The memo of a decision of piece i: face a's row and, for a miss (b >= 0), face b's
-        row, or for a hit the rows of a's neighbours (offsets with the feasibility slack, then
-        the neighbour's index)."""
+        row, or for a hit the rows of a's neighbours (then the neighbour's index).
+
+        The neighbours' offsets carry no slack: an entry point off the facet by a rounding error
+        goes to the full interval instead of being taken (with a slack e, a line grazing the
+        surface, |n . d| small, could be taken up to e / |n . d| before its true entry).
+        """
         key = (i, a, b)
         memo = self._memos.get(key)
         if memo is None:
-            normals, offsets, offsets_slack, neighbours = halfspaces
+            normals, offsets, _, neighbours = halfspaces
             row_a = (*normals[a].tolist(), float(offsets[a]))
             if b >= 0:
                 memo = (row_a, False, (*normals[b].tolist(), float(offsets[b])))
-            elif neighbours is None:
+            elif neighbours is None or len(neighbours[a]) < 3:
+                # a facet has three edges or more: fewer neighbours means planes merged as
+                # coplanar around a sliver triangle, which they no longer bound; all rows then
                 memo = (row_a, True, None)
             else:
-                rows = tuple(
-                    (*normals[k].tolist(), float(offsets_slack[k]), k) for k in neighbours[a]
-                )
+                rows = tuple((*normals[k].tolist(), float(offsets[k]), k) for k in neighbours[a])
                 memo = (row_a, True, rows)
             if len(self._memos) >= 65536:
                 self._memos.clear()

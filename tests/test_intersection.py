@@ -75,17 +75,20 @@ def test_best_first_search_finds_the_nearest_accepted_entry(talos_paper, segment
 
 
 def _on_facet_tests(normals, offsets, neighbours, rng, n_points=4):
-    """(by the neighbours' half-spaces, by every half-space) for points on each facet's plane,
-    clear of the boundary by 1e-9 m."""
+    """(by the neighbours' half-spaces, by every half-space) for points on the plane of each
+    facet the isolator checks by its neighbours (three or more), clear of the boundary by
+    1e-9 m."""
     out = []
     for k in range(len(offsets)):
+        if len(neighbours[k]) < 3:
+            continue
         nk = normals[k]
-        # a point of the plane, then in-plane offsets across and beyond the facet
+        # points scattered on the plane around its point nearest the piece origin: on the
+        # facet and beyond it
         base = nk * offsets[k]
         t1 = np.cross(nk, [1.0, 0.0, 0.0] if abs(nk[0]) < 0.9 else [0.0, 1.0, 0.0])
         t1 /= np.linalg.norm(t1)
         t2 = np.cross(nk, t1)
-        # the facet's nearest point to base lies within the piece: aim around the piece
         for _ in range(n_points):
             c = rng.normal(scale=0.05, size=2)
             x = base + c[0] * t1 + c[1] * t2
@@ -98,15 +101,17 @@ def _on_facet_tests(normals, offsets, neighbours, rng, n_points=4):
     return out
 
 
-def test_a_point_on_a_facet_plane_is_inside_iff_it_satisfies_the_facet_neighbours(talos_paper):
+def test_a_point_on_a_facet_plane_is_inside_iff_it_satisfies_the_facet_neighbours(
+    talos_paper, g1_paper
+):
     from estimator.geometry import _BOX_NEIGHBOURS
 
     rng = np.random.default_rng(3)
-    meshes = [p for p in talos_paper.collision.pieces if p.kind == "mesh"]
+    meshes = [p for r in (talos_paper, g1_paper) for p in r.collision.pieces if p.kind == "mesh"]
+    for p in meshes:
+        assert len(p.neighbours) == len(p.offsets_piece)  # a neighbour list per half-space
     results = []
-    for p in meshes[:: max(1, len(meshes) // 8)]:
-        assert len(p.neighbours) == len(p.offsets_piece)
-        assert all(len(nb) >= 3 for nb in p.neighbours)  # a facet has three edges or more
+    for p in meshes[:: max(1, len(meshes) // 12)]:
         results += _on_facet_tests(p.normals_piece, p.offsets_piece, p.neighbours, rng)
     half = np.array([0.1, 0.2, 0.05])
     box = np.vstack([np.eye(3), -np.eye(3)]), np.r_[half, half]
@@ -114,3 +119,27 @@ def test_a_point_on_a_facet_plane_is_inside_iff_it_satisfies_the_facet_neighbour
     assert all(by_neighbours == by_all for by_neighbours, by_all in results)
     # both outcomes occur: points on a facet and points on its plane beyond it
     assert sum(a for a, _ in results) > 20 and sum(not a for a, _ in results) > 20
+
+
+def test_a_facet_with_fewer_than_three_neighbours_is_checked_against_every_row(g1_paper):
+    # G1's hip roll hulls have sliver triangles whose nearly coplanar neighbours merged into one
+    # half-space: two neighbours do not bound a facet, so the isolator keeps all rows for them
+    iso = Isolator(g1_paper, EstimatorConfig())
+    slivers = [
+        (i, k)
+        for i, p in enumerate(iso.pieces)
+        if p.kind == "mesh"
+        for k, nb in enumerate(p.neighbours)
+        if len(nb) < 3
+    ]
+    assert slivers
+    for i, k in slivers:
+        _, hit, rows = iso._memo(i, k, -1, iso._piece_halfspaces[i])
+        assert hit and rows is None
+    i, k = next(
+        (i, k)
+        for i, p in enumerate(iso.pieces)
+        for k, nb in enumerate(p.neighbours)
+        if len(nb) >= 3
+    )
+    assert len(iso._memo(i, k, -1, iso._piece_halfspaces[i])[2]) >= 3
