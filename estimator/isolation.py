@@ -120,6 +120,9 @@ class Isolator:
             cx, cy, cz = pos.tolist()
             self._piece_sphere.append((cx, cy, cz, _bounding_radius(p) ** 2))
         self._entry_face: dict[int, tuple] = {}  # see _entry_halfspaces
+        # consecutive queries come from consecutive samples of one motion (the streaming
+        # estimator): remember each piece's deciding faces; off for unrelated static cases
+        self.coherent = True
         self._memos: dict[tuple[int, int, int], tuple] = {}
         self._sensor_by_name = {sn.name: sn for sn in robot.sensors}
         self.body_pieces: dict[int, list[int]] = {}
@@ -360,7 +363,7 @@ class Isolator:
         all faces decides, and its deciding faces are kept.
         """
         x, y, z, u, v, w = line
-        memo = self._entry_face.get(i)
+        memo = self._entry_face.get(i) if self.coherent else None
         if memo is not None:
             (a0, a1, a2, oa), hit, rows = memo
             da = a0 * u + a1 * v + a2 * w
@@ -404,9 +407,11 @@ class Isolator:
         if lam_enter == -math.inf:
             return lam_enter  # (unbounded piece: no entering face)
         if lam_enter > float(ratio_out[b]):
-            self._entry_face[i] = self._memo(i, a, b, halfspaces)
+            if self.coherent:
+                self._entry_face[i] = self._memo(i, a, b, halfspaces)
             return None
-        self._entry_face[i] = self._memo(i, a, -1, halfspaces)
+        if self.coherent:
+            self._entry_face[i] = self._memo(i, a, -1, halfspaces)
         return lam_enter
 
     def _walk(self, i: int, halfspaces, rows: tuple, lam: float, line: tuple) -> float | None:

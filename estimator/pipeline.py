@@ -588,6 +588,8 @@ class StaticIsolator:
         self.robot = robot
         self.config = config or EstimatorConfig()
         self._analyser = analyser or _Analyser(robot, self.config)
+        # the cases are unrelated: no line of action to carry over from the one before
+        self._analyser.iso.coherent = False
         self._zero = np.zeros(robot.nv)
 
     def __call__(self, q, tau_ext, ft=None) -> Estimate:

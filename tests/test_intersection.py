@@ -143,3 +143,31 @@ def test_a_facet_with_fewer_than_three_neighbours_is_checked_against_every_row(g
         if len(nb) >= 3
     )
     assert len(iso._memo(i, k, -1, iso._piece_halfspaces[i])[2]) >= 3
+
+
+def test_without_coherence_the_search_keeps_no_faces_and_finds_the_same_entries(talos_paper):
+    # StaticIsolator's setting: unrelated cases, nothing carried from one query to the next
+    iso = Isolator(talos_paper, EstimatorConfig())
+    iso.coherent = False
+    rng = np.random.default_rng(11)
+    piece_ids = iso.segment_pieces["left_hand"] + iso.segment_pieces["torso"]
+    hits = 0
+    for _ in range(40):
+        iso.update_kinematics(random_configuration(talos_paper, rng))
+        target = iso.pieces[int(rng.choice(piece_ids))]
+        centre = iso.oMi[target.joint_id].act(target.placement_joint.translation)
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        x0 = centre + rng.normal(scale=0.03, size=3) - 0.5 * d
+        got, want = iso.intersect(x0, d, piece_ids), _brute_force(iso, x0, d, piece_ids, None)
+        assert got[1] == want[1]
+        if want[1] >= 0:
+            assert got[0] == pytest.approx(want[0], abs=1e-9)
+            hits += 1
+    assert hits > 20 and not iso._entry_face
+
+
+def test_a_static_isolator_does_not_carry_lines_between_cases(talos_paper):
+    from estimator import StaticIsolator
+
+    assert StaticIsolator(talos_paper)._analyser.iso.coherent is False
