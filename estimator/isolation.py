@@ -289,8 +289,12 @@ class Isolator:
         index). The hands' ten pieces lie within centimetres of each other: the line passes
         through several of their spheres and usually enters the first one it meets.
         """
+        return self._intersect(*x0.tolist(), *d.tolist(), piece_ids, accept)
+
+    def _intersect(self, x, y, z, u, v, w, piece_ids, accept) -> tuple[float, int]:
+        """``intersect`` of the line through (x, y, z) along (u, v, w), given as floats."""
         best = _NO_HIT
-        for bound, i, line in self._sphere_entries(x0, d, piece_ids):
+        for bound, i, line in self._sphere_entries(x, y, z, u, v, w, piece_ids):
             if bound - _BOUND_SLACK > best[0]:
                 break
             lam = self._entry(i, line)
@@ -300,14 +304,13 @@ class Isolator:
                 best = (lam, i)
         return best
 
-    def _sphere_entries(self, x0: np.ndarray, d: np.ndarray, piece_ids) -> list[tuple]:
+    def _sphere_entries(self, x0x, x0y, x0z, dx, dy, dz, piece_ids) -> list[tuple]:
         """(lambda of the entry into the bounding sphere, piece, line in the piece's joint
-        frame) of the pieces whose bounding sphere the line meets, nearest entry first. The
-        line is six floats: a point, then the direction."""
+        frame) of the pieces whose bounding sphere the line (world point, unit direction, as
+        floats) meets, nearest entry first. The line in the joint frame is six floats: a
+        point, then the direction."""
         out = []
         lines: dict[int, tuple] = {}
-        x0x, x0y, x0z = x0.tolist()
-        dx, dy, dz = d.tolist()
         for i in piece_ids:
             j = self.piece_joint[i]
             line = lines.get(j)
@@ -511,15 +514,16 @@ class Isolator:
             return None, -1, nan, nan, wrench_origin[3:].copy()
         fn = math.sqrt(fn2)
         ux, uy, uz = fx / fn, fy / fn, fz / fn
-        d = np.array((ux, uy, uz))
-        # the point of the line closest to the origin: f x m / |f|^2
-        x0 = np.array((fy * mz - fz * my, fz * mx - fx * mz, fx * my - fy * mx)) / fn2
+        # the point of the line closest to the origin: f x m / |f|^2 (in floats, the arrays
+        # made once at the end)
+        x, y, z = (fy * mz - fz * my) / fn2, (fz * mx - fx * mz) / fn2, (fx * my - fy * mx) / fn2
         along = mx * ux + my * uy + mz * uz
         pure = np.array((along * ux, along * uy, along * uz))
-        lam, piece = self.intersect(x0, d, piece_ids, accept)
+        lam, piece = self._intersect(x, y, z, ux, uy, uz, piece_ids, accept)
+        x0, d = np.array((x, y, z)), np.array((ux, uy, uz))
         if piece < 0:
             return None, -1, x0, d, pure
-        return x0 + lam * d, piece, x0, d, pure
+        return np.array((x + lam * ux, y + lam * uy, z + lam * uz)), piece, x0, d, pure
 
     # ------------------------------------------------------------------ joint-torque path
     def joint_torque_path(
