@@ -23,6 +23,18 @@ def _brute_force(iso, x0, d, piece_ids, accept):
     return min(hits) if hits else (math.inf, -1)
 
 
+def _assert_same_entry(iso, x0, d, got, want):
+    """The search's (lambda, piece) is the brute force's: the same piece, or (two pieces entered
+    at one point, where rounding decides) one the brute force enters at the same lambda."""
+    assert (got[1] >= 0) == (want[1] >= 0)
+    if want[1] < 0:
+        return
+    assert got[0] == pytest.approx(want[0], abs=1e-9)
+    if got[1] != want[1]:
+        tied = _brute_force(iso, x0, d, [got[1]], None)
+        assert tied[0] == pytest.approx(want[0], abs=1e-9)
+
+
 @pytest.mark.parametrize("segment", ["left_hand", "torso", "root", None])
 def test_best_first_search_finds_the_nearest_accepted_entry(talos_paper, segment):
     robot = talos_paper
@@ -60,9 +72,8 @@ def test_best_first_search_finds_the_nearest_accepted_entry(talos_paper, segment
                     x = x0 + shift * rng.normal(size=3)
                     got = iso.intersect(x, d, piece_ids, accept)
                     want = _brute_force(iso, x, d, piece_ids, accept)
-                    assert got[1] == want[1]
+                    _assert_same_entry(iso, x, d, got, want)
                     if want[1] >= 0:
-                        assert got[0] == pytest.approx(want[0], abs=1e-9)
                         hits += 1
                     else:
                         misses += 1
@@ -160,9 +171,8 @@ def test_without_coherence_the_search_keeps_no_faces_and_finds_the_same_entries(
         d /= np.linalg.norm(d)
         x0 = centre + rng.normal(scale=0.03, size=3) - 0.5 * d
         got, want = iso.intersect(x0, d, piece_ids), _brute_force(iso, x0, d, piece_ids, None)
-        assert got[1] == want[1]
+        _assert_same_entry(iso, x0, d, got, want)
         if want[1] >= 0:
-            assert got[0] == pytest.approx(want[0], abs=1e-9)
             hits += 1
     assert hits > 20 and not iso._entry_face
 
