@@ -132,28 +132,18 @@ def test_a_point_on_a_facet_plane_is_inside_iff_it_satisfies_the_facet_neighbour
     assert sum(a for a, _ in results) > 20 and sum(not a for a, _ in results) > 20
 
 
-def test_a_facet_with_fewer_than_three_neighbours_is_checked_against_every_row(g1_paper):
-    # G1's hip roll hulls have sliver triangles whose nearly coplanar neighbours merged into one
-    # half-space: two neighbours do not bound a facet, so the isolator keeps all rows for them
-    iso = Isolator(g1_paper, EstimatorConfig())
-    slivers = [
-        (i, k)
-        for i, p in enumerate(iso.pieces)
-        if p.kind == "mesh"
-        for k, nb in enumerate(p.neighbours)
-        if len(nb) < 3
-    ]
-    assert slivers
-    for i, k in slivers:
-        _, hit, rows = iso._memo(i, k, -1, iso._piece_halfspaces[i])
-        assert hit and rows is None
-    i, k = next(
-        (i, k)
-        for i, p in enumerate(iso.pieces)
-        for k, nb in enumerate(p.neighbours)
-        if len(nb) >= 3
-    )
-    assert len(iso._memo(i, k, -1, iso._piece_halfspaces[i])[2]) >= 3
+def test_a_facet_with_fewer_than_three_neighbours_is_checked_against_every_row(talos_paper):
+    iso = Isolator(talos_paper, EstimatorConfig())
+    i = next(i for i, p in enumerate(iso.pieces) if p.kind == "mesh")
+    normals, offsets, slack, neighbours = iso._piece_halfspaces[i]
+    _, hit, rows = iso._memo(i, 0, -1, iso._piece_halfspaces[i])
+    assert hit and len(rows) == len(neighbours[0]) >= 3
+    # two neighbours do not bound a facet: planes merged as coplanar around a sliver triangle
+    # leave such facets (G1's hip roll hulls have some); those keep every row
+    sliver = (normals, offsets, slack, (neighbours[0][:2], *neighbours[1:]))
+    iso._memos.clear()
+    _, hit, rows = iso._memo(i, 0, -1, sliver)
+    assert hit and rows is None
 
 
 def test_without_coherence_the_search_keeps_no_faces_and_finds_the_same_entries(talos_paper):
