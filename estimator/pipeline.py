@@ -419,7 +419,6 @@ class Estimator:
         self._k_dt = self.config.observer_gain * self.config.dt
         self._observer_acceleration = self.config.acceleration == "observer"
         self._smoothing = self.config.wrench_filter_time > 0
-        self._lag_previous = self.config.acceleration == "observer"
         self._lag_state = None
         self._lag_prev = None
         self._smooth_state = None
@@ -466,7 +465,7 @@ class Estimator:
         if self._lag_state is None:
             self._lag_state = np.zeros_like(w)
             self._lag_prev = np.zeros_like(w)
-        if self._lag_previous:
+        if self._observer_acceleration:
             # r_k filters tau_ext up to sample k-1: use the previous sample's wrenches
             self._lag_state = self._lag_state + k_dt * (self._lag_prev - self._lag_state)
             self._lag_prev = w.copy()

@@ -24,8 +24,12 @@ def _jt_sum(robot, q, contacts):
     return out
 
 
-@pytest.mark.parametrize("mode", ["standing", "fixed"])
-def test_tau_ext_equals_sum_of_jt_f_over_contacts(mode):
+def _touched_sim(mode: str, impactor: bool = True) -> Simulation:
+    """TALOS with a gripper on a side table, a chest push and (optionally) a sphere launched at
+    the right knee: every kind of external contact."""
+    impacts = (
+        (Impact(link="leg_right_4_link", speed=1.5, start=0.0, distance=0.05),) if impactor else ()
+    )
     sim = Simulation(
         SimConfig(
             robot="talos",
@@ -33,10 +37,16 @@ def test_tau_ext_equals_sum_of_jt_f_over_contacts(mode):
             sensors="distal",
             settle=0.1,
             tables=(Table(center_xy=(0.15, 0.46), size=(0.3, 0.16, 0.05), press=0.004),),
-            impacts=(Impact(link="leg_right_4_link", speed=1.5, start=0.0, distance=0.05),),
+            impacts=impacts,
         )
     )
     sim.add_push(Push(link="torso_2_link", point_link=(0.1, 0.0, 0.1), force_world=(0, 40, 10)))
+    return sim
+
+
+@pytest.mark.parametrize("mode", ["standing", "fixed"])
+def test_tau_ext_equals_sum_of_jt_f_over_contacts(mode):
+    sim = _touched_sim(mode)
     kinds = set()
     worst = 0.0
     for _ in range(60):
@@ -54,16 +64,7 @@ def test_tau_ext_equals_sum_of_jt_f_over_contacts(mode):
 
 @pytest.mark.parametrize("mode", ["standing", "fixed"])
 def test_truth_without_floor_is_the_full_truth_minus_floor_contacts(mode):
-    sim = Simulation(
-        SimConfig(
-            robot="talos",
-            mode=mode,
-            sensors="distal",
-            settle=0.1,
-            tables=(Table(center_xy=(0.15, 0.46), size=(0.3, 0.16, 0.05), press=0.004),),
-        )
-    )
-    sim.add_push(Push(link="torso_2_link", point_link=(0.1, 0.0, 0.1), force_world=(0, 40, 10)))
+    sim = _touched_sim(mode, impactor=False)
     seen = set()
     for k in range(30):
         sim.step()
@@ -82,6 +83,23 @@ def test_truth_without_floor_is_the_full_truth_minus_floor_contacts(mode):
             np.testing.assert_array_equal(a.wrench_world, b.wrench_world)
         seen |= {c.kind for c in full.contacts}
     assert {"push", "table"} <= seen
+
+
+@pytest.mark.parametrize("mode", ["standing", "fixed"])
+def test_event_contact_rows_are_the_contacts_of_the_truth_without_floor(mode):
+    # the scorer's fast path: the same values as truth(floor=False), without the objects
+    sim = _touched_sim(mode)
+    kinds = set()
+    for _ in range(60):
+        sim.step()
+        rows = sim.event_contact_rows()
+        contacts = sim.truth(floor=False).contacts
+        kinds |= {c.kind for c in contacts}
+        assert rows == [
+            (c.source, c.link, c.point_world.tolist(), c.wrench_world[:3].tolist())
+            for c in contacts
+        ]
+    assert {"push", "table", "impactor"} <= kinds
 
 
 def test_floor_carries_the_weight_while_standing():
