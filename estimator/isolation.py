@@ -69,6 +69,8 @@ class Isolator:
         self.J_T = jacobian_t_view(self.data)  # (nv, 6)
         self.J = self.J_T.T
         self._jac_cache: dict[int, np.ndarray] = {}
+        # (segment, body joint) -> (k,) 1.0 where the segment's internal row k moves the body
+        self._row_masks: dict[tuple[str, int], np.ndarray] = {}
         self._quiet_paths: dict[tuple[int, int], np.ndarray] = {}  # rows between two bodies
         self._joint_frames: dict[int, tuple] = {}  # see _joint_frame
         model = self.model
@@ -222,8 +224,8 @@ class Isolator:
         joints = self.segment_joints[sensor_name]
         idx = self.segment_rows_internal[sensor_name]
         internal = tau_ext.copy()
-        for joint, w in children:
-            internal[idx] -= (w @ self.jacobian_world(joint)).take(idx)
+        if children:
+            internal[idx] -= self._rows_force(sensor_name, idx, children)
         over = (np.abs(internal.take(idx)) > self.row_threshold.take(idx)).tolist()
         return internal, set(compress(joints, over))
 
@@ -233,11 +235,31 @@ class Isolator:
         if not joints:
             return True
         idx = self.segment_rows_internal[sensor_name]
-        pred = w_seg_origin @ self.jacobian_world(body_joint)
-        for joint, w in children:
-            pred += w @ self.jacobian_world(joint)
-        err = np.abs(tau_ext[idx] - pred[idx])
-        return not any((err > self.row_threshold[idx]).tolist())
+        pred = self._rows_force(sensor_name, idx, [(body_joint, w_seg_origin), *children])
+        err = np.abs(tau_ext.take(idx) - pred)
+        return not any((err > self.row_threshold.take(idx)).tolist())
+
+    def _rows_force(self, sensor_name, idx, loads) -> np.ndarray:
+        """Generalized force on rows ``idx`` (a segment's internal coordinates) of wrenches
+        (force, moment about the world origin) on bodies: ``loads`` = [(body joint, wrench)].
+
+        Row k gets J_k . w where coordinate k moves the body, else 0: the rows of the
+        body's world Jacobian, taken from the full world Jacobian and a support mask,
+        without building the body's (6, nv) Jacobian.
+        """
+        jac_rows = self.J_T.take(idx, axis=0)  # (k, 6)
+        masks = self._row_masks
+        out = None
+        for joint, w in loads:
+            mask = masks.get((sensor_name, joint))
+            if mask is None:
+                mask = masks[(sensor_name, joint)] = self.support_mask(joint)[idx].astype(float)
+            f = (jac_rows @ w) * mask
+            if out is None:
+                out = f
+            else:
+                out += f
+        return out
 
     def jacobian_world(self, joint: int) -> np.ndarray:
         """(6, nv) Jacobian of the body's spatial velocity at the world origin.
