@@ -13,7 +13,12 @@ timed children subtracted): "mj_step" is mj_step1 + mj_step2 (+ mj_rnePostConstr
 (state maps, noise, copies), "truth" the true external forces and contacts, "runner" the
 scoring and trace recording, "loop" what is left of the loop (push scheduling, calls). The
 timers' own cost, calibrated on a no-op, is taken out of each part, so the instrumented "sum"
-should come close to the plain run. The figures are for this machine and its load at the time;
+should come close to the plain run.
+
+A third run per round leaves the truth extraction and the scoring out (``true_tau_ext`` and the
+scorer's tick become no-ops): its loop is the simulation (physics, controller, pushes, sensor
+bridge) and the estimator only, what the speed target of the scenes names ("simulation plus
+estimator"); "s+e" in the table. The figures are for this machine and its load at the time;
 compare parts within one run, never assert on them.
 """
 
@@ -172,6 +177,28 @@ def _instrumented(prof: _Profiler):
             setattr(owner, attr, orig)
 
 
+@contextlib.contextmanager
+def _unscored():
+    """Truth extraction and scoring switched off for the duration of the block (the run's
+    report then scores nothing; only its timing is used)."""
+    S, Scorer = simulation_mod.Simulation, runner_mod._Scorer
+    saved = [(S, "true_tau_ext", S.__dict__["true_tau_ext"]), (Scorer, "tick", Scorer.tick)]
+    S.true_tau_ext = lambda self: None
+    Scorer.tick = lambda self, m, e, true_tau: None
+    try:
+        yield
+    finally:
+        for owner, attr, orig in saved:
+            setattr(owner, attr, orig)
+
+
+def _sim_estimator_run(sc) -> float:
+    """CPU microseconds per tick of one run without truth and scoring."""
+    with _unscored():
+        report = runner_mod.run_scenario(sc)
+    return 1e6 * report["cpu_time_s"] / max(1, round(report["sim_time_s"] / sc.sim.dt))
+
+
 def bench_scenario(path, duration: float | None = None, overhead=None) -> dict:
     """Plain and instrumented run of one scenario; per-part microseconds per tick.
 
@@ -181,6 +208,7 @@ def bench_scenario(path, duration: float | None = None, overhead=None) -> dict:
     inside, outside = timer_overhead_us() if overhead is None else overhead
     sc = load_scenario(path, duration=duration)
     plain = runner_mod.run_scenario(sc)
+    sim_est = _sim_estimator_run(sc)
     prof = _Profiler()
     with _instrumented(prof):
         timed = runner_mod.run_scenario(sc)
@@ -193,20 +221,18 @@ def bench_scenario(path, duration: float | None = None, overhead=None) -> dict:
     n_calls = sum(prof.calls.values())
     total_us = max(0.0, 1e6 * timed["cpu_time_s"] - (inside + outside) * n_calls) / ticks
     us["loop"] = max(0.0, total_us - sum(us.values()))
-    return {
+    row = {
         "scenario": sc.name,
         "ticks": ticks,
+        "dt": sc.sim.dt,
         "us_per_tick": us,
         "instrumented_us_per_tick": total_us,
-        "plain_us_per_tick": 1e6 * plain["cpu_time_s"] / ticks,
-        "rtf_cpu": _rtf(plain),
-        "rtf_wall": plain["rtf"],
         "timed_calls_per_tick": n_calls / ticks,
         "passed": bool(plain["passed"] and timed["passed"]),
-        "plain_runs": [_plain_figures(plain, ticks)],
-        "plain_us_per_tick_median": 1e6 * plain["cpu_time_s"] / ticks,
-        "rtf_cpu_median": _rtf(plain),
+        "plain_runs": [_plain_figures(plain, ticks, sim_est)],
     }
+    _summarise(row)
+    return row
 
 
 def _rtf(report: dict) -> float:
@@ -215,29 +241,41 @@ def _rtf(report: dict) -> float:
     return report["sim_time_s"] / cpu if cpu else 0.0
 
 
-def _plain_figures(report: dict, ticks: int) -> dict:
+def _plain_figures(report: dict, ticks: int, sim_estimator_us: float) -> dict:
     return {
         "us_per_tick": 1e6 * report["cpu_time_s"] / ticks,
         "rtf_cpu": _rtf(report),
         "rtf_wall": report["rtf"],
+        "sim_estimator_us_per_tick": sim_estimator_us,
     }
 
 
-def add_plain_run(row: dict, path, duration: float | None = None) -> None:
-    """One more plain run of the row's scenario: the plain figures become the best run's
-    (least CPU per tick), with the median of all runs beside them."""
-    plain = runner_mod.run_scenario(load_scenario(path, duration=duration))
-    row["passed"] = bool(row["passed"] and plain["passed"])
+def _summarise(row: dict) -> None:
+    """The row's plain figures: the best run's (least CPU per tick), the median beside them;
+    the same, separately, for the runs without truth and scoring."""
     runs = row["plain_runs"]
-    runs.append(_plain_figures(plain, row["ticks"]))
     best = min(runs, key=lambda r: r["us_per_tick"])
-    row["plain_us_per_tick"], row["rtf_cpu"], row["rtf_wall"] = (
-        best["us_per_tick"],
-        best["rtf_cpu"],
-        best["rtf_wall"],
-    )
+    row["plain_us_per_tick"] = best["us_per_tick"]
+    row["rtf_cpu"], row["rtf_wall"] = best["rtf_cpu"], best["rtf_wall"]
     row["plain_us_per_tick_median"] = statistics.median(r["us_per_tick"] for r in runs)
     row["rtf_cpu_median"] = statistics.median(r["rtf_cpu"] for r in runs)
+    sim_est = [r["sim_estimator_us_per_tick"] for r in runs]
+    row["sim_estimator_us_per_tick"] = min(sim_est)
+    row["sim_estimator_us_per_tick_median"] = statistics.median(sim_est)
+    tick_us = 1e6 * row["dt"]  # simulated microseconds per tick
+    row["rtf_sim_estimator"] = tick_us / row["sim_estimator_us_per_tick"]
+    row["rtf_sim_estimator_median"] = tick_us / row["sim_estimator_us_per_tick_median"]
+
+
+def add_plain_run(row: dict, path, duration: float | None = None) -> None:
+    """One more plain run of the row's scenario, and one more without truth and scoring:
+    the plain figures become the best run's (least CPU per tick), with the median of all runs
+    beside them."""
+    sc = load_scenario(path, duration=duration)
+    plain = runner_mod.run_scenario(sc)
+    row["passed"] = bool(row["passed"] and plain["passed"])
+    row["plain_runs"].append(_plain_figures(plain, row["ticks"], _sim_estimator_run(sc)))
+    _summarise(row)
 
 
 def resolve(names) -> list[str]:
@@ -249,12 +287,15 @@ def resolve(names) -> list[str]:
 def format_table(rows: list[dict], overhead: tuple[float, float]) -> str:
     head = f"{'scenario':<18}" + "".join(f"{p:>11}" for p in PARTS)
     head += f"{'sum':>8}{'plain':>8}{'rtf cpu':>9}{'rtf med':>9}{'rtf wall':>9}"
+    head += f"{'s+e':>7}{'rtf s+e':>9}{'s+e med':>9}"
     lines = ["CPU microseconds per tick (exclusive time per part, timer cost taken out)", head]
     for r in rows:
         us = r["us_per_tick"]
         line = f"{r['scenario']:<18}" + "".join(f"{us[p]:>11.1f}" for p in PARTS)
         line += f"{r['instrumented_us_per_tick']:>8.0f}{r['plain_us_per_tick']:>8.0f}"
         line += f"{r['rtf_cpu']:>9.2f}{r['rtf_cpu_median']:>9.2f}{r['rtf_wall']:>9.2f}"
+        line += f"{r['sim_estimator_us_per_tick']:>7.0f}{r['rtf_sim_estimator']:>9.2f}"
+        line += f"{r['rtf_sim_estimator_median']:>9.2f}"
         if not r["passed"]:
             line += "  (scenario FAILED)"
         lines.append(line)
@@ -262,6 +303,8 @@ def format_table(rows: list[dict], overhead: tuple[float, float]) -> str:
         f"timers: {overhead[0]:.2f} us inside + {overhead[1]:.2f} us outside per wrapped call, "
         "taken out of 'sum'; 'plain' is the uninstrumented run (the best of the rounds); rtf cpu "
         "= simulated time / CPU time of that run's loop, rtf med = the median over the rounds, "
-        "rtf wall = the runner's figure"
+        "rtf wall = the runner's figure; s+e = microseconds per tick of the run without truth "
+        "and scoring (simulation plus estimator), rtf s+e its real-time factor (best round), "
+        "s+e med the median"
     )
     return "\n".join(lines)

@@ -36,6 +36,36 @@ def test_bench_rounds_report_the_best_and_the_median_plain_run(tmp_path, capsys)
     assert row["plain_us_per_tick_median"] == costs[1]
     best = min(row["plain_runs"], key=lambda r: r["us_per_tick"])
     assert row["rtf_cpu"] == best["rtf_cpu"] and row["rtf_wall"] == best["rtf_wall"]
+    # the runs without truth and scoring: their own best and median, one per round
+    sim_est = sorted(r["sim_estimator_us_per_tick"] for r in row["plain_runs"])
+    assert row["sim_estimator_us_per_tick"] == sim_est[0] > 0.0
+    assert row["sim_estimator_us_per_tick_median"] == sim_est[1]
+    assert row["rtf_sim_estimator"] == pytest.approx(1e3 / sim_est[0])  # 1 ms ticks
+
+
+def test_unscored_run_skips_truth_and_scoring_and_restores_them(monkeypatch):
+    from scenes import bench, runner, simulation
+    from scenes.scenario import load_scenario
+
+    calls = {"truth": 0, "score": 0}
+    truth, tick = simulation.Simulation.true_tau_ext, runner._Scorer.tick
+
+    def counted_truth(self):
+        calls["truth"] += 1
+        return truth(self)
+
+    def counted_tick(self, *args):
+        calls["score"] += 1
+        return tick(self, *args)
+
+    monkeypatch.setattr(simulation.Simulation, "true_tau_ext", counted_truth)
+    monkeypatch.setattr(runner._Scorer, "tick", counted_tick)
+    sc = load_scenario("push_torso", duration=0.02)
+    assert bench._sim_estimator_run(sc) > 0.0
+    assert calls == {"truth": 0, "score": 0}
+    # the patched methods are back: a plain run scores every tick again
+    runner.run_scenario(sc)
+    assert calls == {"truth": 20, "score": 20}
 
 
 def test_bench_rejects_fewer_than_one_round(capsys):
