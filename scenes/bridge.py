@@ -75,7 +75,7 @@ class Bridge:
             return v
         R = self.base_rotation(qpos) if rotation is None else rotation
         v = qvel.take(self._v_src)
-        v[:3] = R.T @ qvel[:3]
+        v[:3] = qvel[:3].dot(R)  # R^T qvel (see ``force_pin``)
         return v
 
     def force_pin(self, f_mj: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -88,7 +88,9 @@ class Bridge:
             f[6:] = f_mj.take(self._v_src)
             return f
         f = f_mj.take(self._v_src)
-        f[:3] = rotation.T @ f_mj[:3]
+        # R^T f as f R: np.dot makes the BLAS gemv call that ``rotation.T @ f`` makes (the same
+        # bits) at about half the cost of the matmul ufunc's dispatch on 3 elements
+        f[:3] = f_mj[:3].dot(rotation)
         return f
 
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray, q: np.ndarray, v=None) -> None:

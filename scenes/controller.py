@@ -410,7 +410,7 @@ class StandingController:
         dx = _clamp(dx + dt * dxd, -lim_x, lim_x)
         th = _clamp(th + dt * thd, -lim_t, lim_t)
         # anti-windup: the sagittal references stay near where the robot is
-        mdx, mth = (self._sag_pinv @ q_err).tolist()
+        mdx, mth = self._sag_pinv.dot(q_err).tolist()
         wx, wth = self._windup
         dx = _clamp(dx, -mdx - wx, -mdx + wx)
         th = _clamp(th, -mth - wth, -mth + wth)
@@ -470,14 +470,15 @@ class StandingController:
 
     def _update_contact_jacobian(self, data: mujoco.MjData) -> None:
         m, nv_r = self._model, self.nv_r
-        jc = self._jc
-        for i, (jacp, jacr, site) in enumerate(self._jac_rows):
-            if self._jac_direct:  # rows of jc are (3, nv) blocks MuJoCo can write into
+        if self._jac_direct:  # rows of jc are (3, nv) blocks MuJoCo can write into
+            for jacp, jacr, site in self._jac_rows:
                 mujoco.mj_jacSite(m, data, jacp, jacr, site)
-            else:
-                mujoco.mj_jacSite(m, data, self._jacp, self._jacr, site)
-                jc[6 * i : 6 * i + 3] = self._jacp[:, :nv_r]
-                jc[6 * i + 3 : 6 * i + 6] = self._jacr[:, :nv_r]
+            return
+        jc = self._jc
+        for i, (_, _, site) in enumerate(self._jac_rows):
+            mujoco.mj_jacSite(m, data, self._jacp, self._jacr, site)
+            jc[6 * i : 6 * i + 3] = self._jacp[:, :nv_r]
+            jc[6 * i + 3 : 6 * i + 6] = self._jacr[:, :nv_r]
 
     def torques(self, data: mujoco.MjData, t: float) -> np.ndarray:
         """(nj,) joint torques [N m] for the current state (after ``mj_step1``)."""
@@ -495,7 +496,9 @@ class StandingController:
             tau = self.kp * q_err + self.kd * (dq_ref - self._qvel.take(b.dadr))
         if self.balance:
             self._update_balance(data, q_err)
-            tau += self._task @ self._state
+            # matrix-vector products as np.dot: the BLAS gemv call of ``@`` (the same bits) at
+            # about half its dispatch cost on these small arrays
+            tau += self._task.dot(self._state)
         if self.contact_ff:
             self._update_contact_jacobian(data)
             jb = self._jb
@@ -505,7 +508,7 @@ class StandingController:
             rhs = self._lam_rhs
             mujoco.mju_cholFactor(a, 0.0)
             mujoco.mju_cholSolve(rhs, a, self._bias_base)
-            tau += (self._bias_r - (jb @ rhs) @ self._jc).take(b.dadr)
+            tau += (self._bias_r - jb.dot(rhs).dot(self._jc)).take(b.dadr)
         else:
             tau += self._bias.take(b.dadr)
         if self.balance and self._ankle_limit and self._foot_wrench:

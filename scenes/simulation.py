@@ -419,8 +419,9 @@ class Simulation:
                 continue
             body = ap.body
             R = xmat[body].reshape(3, 3)
-            p = xpos[body] + R @ ap.point_link
-            f = s * (R @ ap.force if ap.push.frame == "link" else ap.force)
+            # R.dot(x): the BLAS gemv call of R @ x (the same bits) at half its dispatch cost
+            p = xpos[body] + R.dot(ap.point_link)
+            f = s * (R.dot(ap.force) if ap.push.frame == "link" else ap.force)
             # force and moment about the COM added to the body's row in floats: the same
             # operations as row[:3] += f; row[3:] += (p - xipos) x f
             f0, f1, f2 = f.tolist()
@@ -553,14 +554,15 @@ class Simulation:
             base_local = np.zeros(6)  # the contacts' wrench on the base, base axes
             for c in contacts:
                 F, M = c.wrench_world[:3], c.wrench_world[3:]
-                base_local[:3] += R.T @ F
-                base_local[3:6] += R.T @ (_cross(c.point_world - pb, F) + M)
+                # R^T x as x R: the BLAS gemv call of R.T @ x (the same bits), cheaper per call
+                base_local[:3] += F.dot(R)
+                base_local[3:6] += (_cross(c.point_world - pb, F) + M).dot(R)
             mount_local = tau_ext[:6] - base_local
             contacts.append(
                 TrueContact(
                     link=self.robot.base_link,
                     point_world=pb,
-                    wrench_world=np.concatenate((R @ mount_local[:3], R @ mount_local[3:])),
+                    wrench_world=np.concatenate((R.dot(mount_local[:3]), R.dot(mount_local[3:]))),
                     kind="mount",
                     source="mount",
                 )
@@ -632,17 +634,14 @@ class Simulation:
         con = d.contact
         pair_class = self._pair_class
         idx, sel = [], []  # contact index; its pair_class entry
-        for i, (g1, g2) in enumerate(con.geom.tolist()):
+        # contacts kept out of the constraint (efc address -1) carry no force
+        for i, ((g1, g2), efc) in enumerate(
+            zip(con.geom.tolist(), con.efc_address.tolist(), strict=True)
+        ):
             entry = pair_class[g1][g2]
-            if entry is not None and (floor or not entry[3]):
+            if entry is not None and efc >= 0 and (floor or not entry[3]):
                 idx.append(i)
                 sel.append(entry)
-        if idx:  # contacts kept out of the constraint carry no force
-            efc = con.efc_address.tolist()
-            keep = [j for j, i in enumerate(idx) if efc[i] >= 0]
-            if len(keep) < len(idx):
-                idx = [idx[j] for j in keep]
-                sel = [sel[j] for j in keep]
         k = len(idx)
         if k == 0:
             return None
@@ -650,13 +649,11 @@ class Simulation:
         for j, i in enumerate(idx):
             mujoco.mj_contactForce(m, d, i, wrench[j])  # contact frame: normal, t1, t2
         # rotate to world (frame rows are the contact axes): frame.T @ w for the force and the
-        # moment as the two columns of one batched product (the same operations per element)
-        frame_t = con.frame.take(idx, axis=0).reshape(k, 3, 3).transpose(0, 2, 1)
-        wrench = (
-            np.matmul(frame_t, wrench.reshape(k, 2, 3).transpose(0, 2, 1))
-            .transpose(0, 2, 1)
-            .reshape(k, 6)
-        )
+        # moment, written as the rows [f; m] (2, 3) times the frame (3, 3) in one batched
+        # product: the same BLAS sums as frame.T @ [f m] (bit for bit), and its (k, 2, 3)
+        # result is already the (k, 6) layout, without transposed copies
+        frame = con.frame.take(idx, axis=0).reshape(k, 3, 3)
+        wrench = np.matmul(wrench.reshape(k, 2, 3), frame).reshape(k, 6)
         for j, entry in enumerate(sel):
             if not entry[2]:
                 wrench[j] *= -1.0  # the force acts from geom1 on geom2: flip for geom1
