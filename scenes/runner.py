@@ -311,7 +311,8 @@ class _Scorer:
                     ev.detect = t_now
             mt = match.get(name)
             if mt is not None:
-                f_est = _norm(mt[1].wrench_world[:3])
+                force_est = mt[1].wrench_world[:3]
+                f_est = _norm(force_est)
                 if f_est > ev.f_est_max:
                     ev.f_est_max = f_est
             if t < ev.onset + settle - 1e-9:
@@ -325,7 +326,7 @@ class _Scorer:
                 continue
             dist, c = mt
             ev.pos_err.append(dist)
-            ev.force_err.append(_norm(c.wrench_world[:3] - f) / max(fn, 1e-9))
+            ev.force_err.append(_norm(force_est - f) / max(fn, 1e-9))
             ev.link_ok.append(body_of.get(c.link) == body_of.get(link))
             ev.links_est.append(c.link)
 
@@ -398,8 +399,7 @@ def run_scenario(
     cpu0 = time.process_time()
     ticks = 0
     for _ in range(n):
-        t_next = sim.time
-        while pending and pending[0].start <= t_next + 1e-9:
+        while pending and pending[0].start <= sim.time + 1e-9:
             pe = pending.pop(0)
             try:
                 sim.add_push(_make_push(sim, pe))
