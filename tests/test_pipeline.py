@@ -321,3 +321,33 @@ def test_an_estimator_is_freed_without_the_cycle_collector(talos_paper, talos_no
                 assert all(r() is None for r in refs), robot.sensors
             finally:
                 gc.enable()
+
+
+def test_segment_rows_force_equals_the_bodies_world_jacobians(talos_paper):
+    """A segment's internal rows of J_body^T w, from the full Jacobian's rows and a support mask,
+    equal those of each body's own (6, nv) world Jacobian, for bodies inside, beyond and beside
+    the segment."""
+    from estimator.isolation import Isolator
+
+    robot = talos_paper
+    iso = Isolator(robot, EstimatorConfig())
+    rng = np.random.default_rng(3)
+    q = random_configuration(robot, rng)
+    iso.update_kinematics(q)
+    checked = 0
+    for sensor in robot.sensors:
+        idx = iso.segment_rows_internal[sensor.name]
+        if idx.size == 0:
+            continue
+        bodies = [*iso.segment_joints[sensor.name], *sensor.child_joints[:3], 1]
+        loads = [(int(j), rng.normal(size=6)) for j in bodies]
+        expected = sum(w @ iso.jacobian_world(j) for j, w in loads)[idx]
+        got = iso._rows_force(sensor.name, idx, loads)
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+        # each body alone: rows that do not move it are exactly zero
+        for j, w in loads:
+            alone = iso._rows_force(sensor.name, idx, [(j, w)])
+            assert not alone[~iso.support_mask(j)[idx]].any()
+            np.testing.assert_allclose(alone, (w @ iso.jacobian_world(j))[idx], atol=1e-12)
+        checked += 1
+    assert checked >= 3
