@@ -90,15 +90,10 @@ class _TraceBuffer:
         return {name: getattr(self, name)[:k] for name in names}
 
 
-def _aggregate(contacts):
-    """(link, point, force) of a group of true contacts: force-weighted centroid, total force."""
-    return _aggregate_rows(
-        [(c.link, c.point_world.tolist(), c.wrench_world[:3].tolist()) for c in contacts]
-    )
-
-
 def _aggregate_rows(rows):
-    """``_aggregate`` of (link, point [x, y, z], force [x, y, z]) rows of Python floats."""
+    """(link, point, force) of a group of true contacts given as (link, point [x, y, z], force
+    [x, y, z]) rows of Python floats: the force-weighted centroid, the total force, and the link
+    of the largest force; None when no force acts."""
     if len(rows) >= 8:
         return _aggregate_arrays(
             [link for link, _, _ in rows],
@@ -128,17 +123,8 @@ def _aggregate_rows(rows):
     return best, np.array((px / ws, py / ws, pz / ws)), np.array((fx, fy, fz))
 
 
-def _aggregate_np(contacts):
-    """``_aggregate`` on arrays (any number of contacts)."""
-    return _aggregate_arrays(
-        [c.link for c in contacts],
-        np.array([c.point_world for c in contacts]),
-        np.array([c.wrench_world[:3] for c in contacts]),
-    )
-
-
 def _aggregate_arrays(links: list, points: np.ndarray, forces: np.ndarray):
-    """``_aggregate`` of (k, 3) points and forces."""
+    """``_aggregate_rows`` of (k, 3) point and force arrays (any number of contacts)."""
     weights = np.sqrt((forces * forces).sum(axis=1))  # np.linalg.norm(axis=1)'s operations
     total = forces.sum(axis=0)
     if weights.sum() <= 0:

@@ -183,23 +183,18 @@ def test_an_alarm_that_never_stops_counts_as_a_false_alarm():
 
 def test_event_aggregate_of_a_few_contacts_matches_the_array_form_bit_for_bit():
     """The scorer's scalar centroid of a few true contacts is the numpy one, to the last bit."""
-    from scenes.runner import _aggregate, _aggregate_np
-    from scenes.truth import TrueContact
+    from scenes.runner import _aggregate_arrays, _aggregate_rows
 
     rng = np.random.default_rng(3)
     for _ in range(2000):
         n = int(rng.integers(1, 10))
-        contacts = [
-            TrueContact(
-                link=f"link_{i}",
-                point_world=rng.normal(size=3),
-                wrench_world=rng.normal(size=6) * 10 ** rng.uniform(-3, 3) * (rng.random() > 0.1),
-                kind="table",
-                source="table_0",
-            )
-            for i in range(n)
-        ]
-        fast, ref = _aggregate(contacts), _aggregate_np(contacts)
+        links = [f"link_{i}" for i in range(n)]
+        points = rng.normal(size=(n, 3))
+        forces = np.array(
+            [rng.normal(size=3) * 10 ** rng.uniform(-3, 3) * (rng.random() > 0.1) for _ in links]
+        )
+        rows = list(zip(links, points.tolist(), forces.tolist(), strict=True))
+        fast, ref = _aggregate_rows(rows), _aggregate_arrays(links, points, forces)
         assert (fast is None) == (ref is None)
         if ref is not None:
             assert fast[0] == ref[0]
