@@ -67,7 +67,6 @@ class Isolator:
         # them in place; reading them through ``data`` builds a new proxy per access)
         self.oMi = self.data.oMi
         self.J_T = jacobian_t_view(self.data)  # (nv, 6)
-        self.J = self.J_T.T
         self._jac_cache: dict[int, np.ndarray] = {}
         # (segment, body joint) -> (k,) 1.0 where the segment's internal row k moves the body
         self._row_masks: dict[tuple[str, int], np.ndarray] = {}

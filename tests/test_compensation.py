@@ -117,7 +117,6 @@ def test_the_kept_views_of_pinocchio_data_follow_its_writes(talos_paper):
         q[:3] = rng.normal(size=3)
         iso.update_kinematics(q)
         pin.computeJointJacobians(model, fresh, q)
-        assert np.abs(iso.J - fresh.J).max() <= 1e-12
         assert np.abs(iso.J_T - fresh.J.T).max() <= 1e-12
         assert np.abs(iso.oMi[7].homogeneous - fresh.oMi[7].homogeneous).max() <= 1e-12
         split.rnea(q, v, v)
