@@ -328,13 +328,18 @@ class SensorJointModel:
         self._a = np.zeros(split.nv)
         cols = np.array([split.idx_vs[sid] for sid in ids], dtype=int)[:, None]
         # The world Jacobian's six columns of sensor s are the motion action matrix X_s of the
-        # sensor frame, rows and columns (linear, angular). Taken with both halves swapped they
-        # are the force action matrix [[R, 0], [skew(p) R, R]] acting on (force, moment), the
-        # sensor joint's rows' order: no reordering of wrenches.
-        # flat indices of every (S, 6, 6) entry [s, i, j] = J[swap(i), column of s + swap(j)]
+        # sensor frame [[R, skew(p) R], [0, R]], rows and columns (linear, angular). Taken with
+        # both halves swapped they are the force action matrix [[R, 0], [skew(p) R, R]] acting
+        # on (force, moment), the sensor joint's rows' order: no reordering of wrenches.
+        # Flat indices of both, (2, S, 6, 6): [0, s, i, j] = J[swap(i), column of s + swap(j)]
+        # (force action), [1, s, i, j] = J[i, column of s + j] (motion action).
         swap = np.array([3, 4, 5, 0, 1, 2])
-        self._force_action_index = (
-            6 * (cols[:, None, :] + swap[None, None, :]) + swap[None, :, None]
+        plain = np.arange(6)
+        self._action_index = np.stack(
+            [
+                6 * (cols[:, None, :] + swap[None, None, :]) + swap[None, :, None],
+                6 * (cols[:, None, :] + plain[None, None, :]) + plain[None, :, None],
+            ]
         )
         self._rows = (cols + np.arange(6)).reshape(-1)  # sensor joints' rows: (force, moment)
         self._tau = None
@@ -356,11 +361,13 @@ class SensorJointModel:
 
         Returns:
             (S, 6) wrenches (force, moment about the world origin; world axes) [N, N m], and
-            the (S, 6, 6) force action matrices of the sensor frames ``[[R, 0], [skew(p) R,
-            R]]`` (sensor frame to world; p: sensor origin, world).
+            the (S, 6, 6) motion action matrices of the sensor frames ``[[R, skew(p) R], [0,
+            R]]`` (sensor frame to world; p: sensor origin, world). Their transposes take a
+            world wrench about the origin to the sensor frame, moment about the sensor origin
+            (``np.vecmat(w, x_motion)``).
         """
         n = self.n
         pin.computeJointJacobians(self.model, self.data, self._q)
-        x_force = self._jacobian_flat.take(self._force_action_index)
+        x_force, x_motion = self._jacobian_flat.take(self._action_index)
         local = self._tau[self._rows] - ft.reshape(-1)
-        return np.matvec(x_force, local.reshape(n, 6)), x_force
+        return np.matvec(x_force, local.reshape(n, 6)), x_motion

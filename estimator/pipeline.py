@@ -126,7 +126,7 @@ class _Analyser:
         contacts = []
         tau_res = tau_ext
         seg_rd, seg_amb, seg_msgs = 0, False, []
-        seg_local = norms = on_all = None
+        seg_sensor = x_motion = norms = on_all = None
         use_ft = self.use_ft and (ft is not None or cfg.method == "ft")
         if use_ft:
             if ft is None:
@@ -136,10 +136,9 @@ class _Analyser:
                 )
             if not dynamics_ready:
                 self.split.rnea(q, v, qdd)
-            # subtree wrenches about the world origin and the sensor frames' force action
-            # matrices (S, 6, 6): [[R, 0], [skew(p) R, R]]
-            w_d, x_sensor = self.split.external_subtree_world(ft)
-            rot = x_sensor[:, :3, :3]
+            # subtree wrenches about the world origin and the sensor frames' motion action
+            # matrices (S, 6, 6): [[R, skew(p) R], [0, R]]
+            w_d, x_motion = self.split.external_subtree_world(ft)
             # the observer-matched copy must not carry the extra smoothing lag
             w_d_lag = w_d if lag is None else lag(w_d)
             if smooth is not None:
@@ -149,10 +148,9 @@ class _Analyser:
             # generalized force of the top sensors' wrenches: column k of the world Jacobian
             # against the wrench of the top sensor whose body k moves (row-wise dot products)
             tau_res = tau_ext - np.vecdot(iso.J_T, self.top_mix @ w_d_lag)
-            # moment about the sensor origin p: p x f = (skew(p) R) R^T f, with R^T f = f^T R
-            seg_local = w_seg.copy()
-            seg_local[:, 3:] -= np.matvec(x_sensor[:, 3:, :3], np.vecmat(w_seg[:, :3], rot))
-            norms, on_all = self.detect_segments(seg_local)
+            # in the sensor frames, moment about the sensor origin: X^T w (norms as in any axes)
+            seg_sensor = np.vecmat(w_seg, x_motion)
+            norms, on_all = self.detect_segments(seg_sensor)
             w_seg_lag = None
             for i in on_all.nonzero()[0].tolist():
                 s = robot.sensors[i]
@@ -263,7 +261,8 @@ class _Analyser:
             joint_active=joint_active,
             base_active=any(over[:6].tolist()),
             chains_active=dict(zip(self.chain_names, on, strict=True)),
-            segment_wrench_world=seg_local,
+            segment_wrench_sensor=seg_sensor,
+            sensor_motion_world=x_motion,
             segment_active=on_all,
             qdd_hat=qdd,
             segment_force_norm=None if norms is None else norms[:, 0],

@@ -185,8 +185,13 @@ class Estimate:
         joint_active: (nj,) joints over threshold in the residual used for detection.
         base_active: base over threshold.
         chains_active: chain name -> detected.
-        segment_wrench_world: (S, 6) external wrench on each sensor's segment (force, moment
-            about the sensor origin; world axes), rows in ``RobotModel.sensors`` order.
+        segment_wrench_sensor: (S, 6) external wrench on each sensor's segment in the sensor's
+            frame (force [N], moment about the sensor origin [N m]), rows in
+            ``RobotModel.sensors`` order. ``segment_wrench_world`` (a property) gives the same
+            wrenches in world axes, still about each sensor origin.
+        sensor_motion_world: (S, 6, 6) motion action matrices of the sensor frames in the world,
+            ``[[R, skew(p) R], [0, R]]`` (R: sensor axes in world axes, p: sensor origin,
+            world [m]), at the sample's configuration.
         segment_active: (S,) bool, segment over threshold.
         qdd_hat: (nv,) acceleration estimate used for load compensation.
         segment_force_norm: (S,) norm of each segment's external force [N].
@@ -206,12 +211,24 @@ class Estimate:
     joint_active: np.ndarray | None = None
     base_active: bool = False
     chains_active: dict[str, bool] = field(default_factory=dict)
-    segment_wrench_world: np.ndarray | None = None
+    segment_wrench_sensor: np.ndarray | None = None
+    sensor_motion_world: np.ndarray | None = None
     segment_active: np.ndarray | None = None
     qdd_hat: np.ndarray | None = None
     segment_force_norm: np.ndarray | None = None
     segment_moment_norm: np.ndarray | None = None
     message: str = ""
+
+    @property
+    def segment_wrench_world(self) -> np.ndarray | None:
+        """(S, 6) ``segment_wrench_sensor`` in world axes (force [N], moment about each sensor
+        origin [N m]); None when the estimate has no segment wrenches."""
+        w, x = self.segment_wrench_sensor, self.sensor_motion_world
+        if w is None or x is None:
+            return None
+        n = len(w)
+        # rotate force and moment alike: R of each sensor against its (2, 3) halves
+        return np.matvec(x[:, None, :3, :3], w.reshape(n, 2, 3)).reshape(n, 6)
 
     def to_json(self) -> dict:
         """JSON-ready dict (the isolate/replay output format)."""

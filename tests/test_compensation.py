@@ -81,7 +81,7 @@ def test_sensor_joint_model_gives_the_dynamics_and_the_compensated_wrenches(talo
             readings = rng.normal(0, 20, (len(robot.sensors), 6))
             tau = split.rnea(q, v, a)
             assert np.abs(tau - pin.rnea(comp.model, plain, q, v, a)).max() <= 1e-9
-            w_world, x_sensor = split.external_subtree_world(readings)
+            w_world, x_motion = split.external_subtree_world(readings)
             joint = comp.external_subtree_joint(q, v, a, readings)
             pin.forwardKinematics(comp.model, plain, q)
             for s in robot.sensors:
@@ -89,14 +89,12 @@ def test_sensor_joint_model_gives_the_dynamics_and_the_compensated_wrenches(talo
                 scale = max(1.0, np.abs(truth).max())
                 assert np.abs(w_world[s.index] - truth).max() / scale <= 1e-9, s.name
                 frame = plain.oMi[s.joint_id] * s.placement_joint
-                force_action = frame.toActionMatrix()  # motion action on (linear, angular)
-                force_action = np.block(
-                    [
-                        [force_action[:3, :3], np.zeros((3, 3))],
-                        [force_action[:3, 3:], force_action[3:, 3:]],
-                    ]
-                )  # [[R, 0], [skew(p) R, R]] on (force, moment)
-                assert np.abs(x_sensor[s.index] - force_action).max() <= 1e-9
+                # [[R, skew(p) R], [0, R]] on (linear, angular)
+                assert np.abs(x_motion[s.index] - frame.toActionMatrix()).max() <= 1e-9
+                # its transpose takes the world wrench to the sensor frame, moment about the
+                # sensor origin
+                local = frame.actInv(pin.Force(truth)).vector
+                assert np.abs(w_world[s.index] @ x_motion[s.index] - local).max() / scale <= 1e-9
 
 
 def test_the_kept_views_of_pinocchio_data_follow_its_writes(talos_paper):
@@ -120,8 +118,7 @@ def test_the_kept_views_of_pinocchio_data_follow_its_writes(talos_paper):
         assert np.abs(iso.J_T - fresh.J.T).max() <= 1e-12
         assert np.abs(iso.oMi[7].homogeneous - fresh.oMi[7].homogeneous).max() <= 1e-12
         split.rnea(q, v, v)
-        _, x_sensor = split.external_subtree_world(np.zeros((len(robot.sensors), 6)))
+        _, x_motion = split.external_subtree_world(np.zeros((len(robot.sensors), 6)))
         s = robot.sensors[0]
         frame = (fresh.oMi[s.joint_id] * s.placement_joint).toActionMatrix()
-        assert np.abs(x_sensor[0][:3, :3] - frame[:3, :3]).max() <= 1e-9
-        assert np.abs(x_sensor[0][3:, :3] - frame[:3, 3:]).max() <= 1e-9
+        assert np.abs(x_motion[0] - frame).max() <= 1e-9

@@ -57,6 +57,34 @@ def test_single_random_contacts_are_isolated_exactly(talos_paper, method):
         assert est.rank_deficit == 0 and not est.ambiguous
 
 
+def test_segment_wrenches_are_the_contacts_wrench_in_the_sensor_frames(talos_paper):
+    # the segment holding the contact carries its wrench (sensor frame, moment about the
+    # sensor origin); every other segment carries nothing; the world-axes view rotates it
+    robot = talos_paper
+    iso = StaticIsolator(robot, EstimatorConfig(method="auto", **EXACT))
+    data = robot.model.createData()
+    seen = 0
+    for q, c, tau, ft in _cases(robot, 12, seed=5):
+        est = iso(q, tau, ft)
+        pin.forwardKinematics(robot.model, data, q)
+        want = np.zeros((len(robot.sensors), 6))
+        rotations = np.zeros((len(robot.sensors), 3, 3))
+        for s in robot.sensors:
+            frame = data.oMi[s.joint_id] * s.placement_joint
+            rotations[s.index] = frame.rotation
+            if robot.link_segment[c.link] == s.name:
+                about_origin = np.r_[c.force_world, np.cross(c.point_world, c.force_world)]
+                want[s.index] = frame.actInv(pin.Force(about_origin)).vector
+                seen += 1
+        scale = np.abs(c.force_world).max()
+        assert np.abs(est.segment_wrench_sensor - want).max() <= 1e-9 * scale
+        world = est.segment_wrench_world
+        assert np.abs(world[:, :3] - np.matvec(rotations, want[:, :3])).max() <= 1e-9 * scale
+        assert np.abs(world[:, 3:] - np.matvec(rotations, want[:, 3:])).max() <= 1e-9 * scale
+        assert np.allclose(est.segment_force_norm, np.linalg.norm(want[:, :3], axis=1))
+    assert seen >= 6  # most random contacts lie on sensed segments
+
+
 def test_single_contact_on_pelvis_is_isolated_from_base_forces(talos_none):
     iso = StaticIsolator(talos_none, EstimatorConfig(method="jt", **EXACT))
     for q, c, tau, _ in _cases(talos_none, 10, seed=4, links={"base_link"}):
