@@ -45,6 +45,9 @@ class _Fit:
     resid: np.ndarray
     over: int
     score: tuple
+    # the normal equations a^T a, a^T b of the fit (None when the SVD of a decided)
+    gram: np.ndarray | None = None
+    atb: np.ndarray | None = None
 
 
 @dataclass(kw_only=True)
@@ -735,7 +738,7 @@ class Isolator:
             messages.append(f"rank deficit {rank_deficit}: contact wrenches not unique")
         if not ambiguous and any(c.kind == "collision" for c in contacts):
             # (known end-effector wrenches alone: the fit above already is the identification)
-            self._identify(contacts, tau, rows)
+            self._identify(contacts, tau, rows, fit, cands)
         return contacts, rank_deficit, ambiguous, "; ".join(messages)
 
     def _fit(self, cands, rows, tau_rows, thr_rows, jac) -> _Fit:
@@ -745,7 +748,13 @@ class Isolator:
                 jac[c.joint] = self.jacobian_world(c.joint)
             blocks.append(jac[c.joint][:, rows])
         a = (np.concatenate(blocks) if len(blocks) > 1 else blocks[0]).T
-        w, rank, vt, s = _lstsq_rank(a, tau_rows, self.config.rank_tolerance)
+        tol = self.config.rank_tolerance
+        gram = atb = None
+        if tol >= _GRAM_MIN_TOL:
+            gram, atb = a.T @ a, a.T @ tau_rows
+            w, rank, vt, s = _solve_normal(gram, atb, tol)
+        else:
+            w, rank, vt, s = _lstsq_rank(a, tau_rows, tol)
         resid = tau_rows - a @ w
         over = int(np.count_nonzero(np.abs(resid) > thr_rows))
         pure = 0.0
@@ -757,7 +766,9 @@ class Isolator:
             pure += abs(float(f @ m)) / fn2 if fn2 > 1e-12 else 1.0
         deficit = 6 * len(cands) - rank
         score = (over, deficit > 0, pure, math.sqrt(resid @ resid))
-        return _Fit(w=w, rank=rank, vt=vt, s=s, resid=resid, over=over, score=score)
+        return _Fit(
+            w=w, rank=rank, vt=vt, s=s, resid=resid, over=over, score=score, gram=gram, atb=atb
+        )
 
     def rank_deficit(self, q: np.ndarray, joints, rows: np.ndarray | None = None) -> int:
         """RD = 6 Nc - rank(J) of wrenches on the given bodies (stacked world Jacobians)."""
@@ -883,8 +894,56 @@ class Isolator:
             body_joint=c.joint,
         )
 
-    def _identify(self, contacts: list[ContactEstimate], tau: np.ndarray, rows) -> None:
-        """Re-solve the wrenches with the full contact Jacobians at the isolated points."""
+    def _identify(
+        self, contacts: list[ContactEstimate], tau: np.ndarray, rows, fit=None, cands=None
+    ) -> None:
+        """Re-solve the wrenches with the full contact Jacobians at the isolated points.
+
+        With the fit that isolated them (one 6D wrench per candidate body, normal equations
+        kept) and every contact on its candidate's body, the contact Jacobians are the fit's
+        times a constant map per contact: a force f at p is the wrench (f, p x f) = [I; [p]x] f
+        on the body, an end effector's wrench itself. The normal equations then follow from the
+        fit's: G^T (a^T a) G and G^T a^T b, without the Jacobians again.
+        """
+        if (
+            fit is not None
+            and fit.gram is not None
+            and all(c.body_joint == k.joint for c, k in zip(contacts, cands, strict=True))
+        ):
+            tol = self.config.rank_tolerance
+            if len(contacts) == 1 and contacts[0].kind == "collision":
+                # one pushing force: three unknowns, solved in floats
+                c = contacts[0]
+                x, y, z = c.point_world.tolist()
+                g_map = np.array(
+                    (
+                        (1.0, 0.0, 0.0),
+                        (0.0, 1.0, 0.0),
+                        (0.0, 0.0, 1.0),
+                        (0.0, -z, y),
+                        (z, 0.0, -x),
+                        (-y, x, 0.0),
+                    )
+                )
+                f = _solve_spd3(g_map.T @ fit.gram @ g_map, g_map.T @ fit.atb, tol)
+                if f is not None:
+                    c.wrench_world = np.array((*f, 0.0, 0.0, 0.0))
+                    return
+            sizes = [3 if c.kind == "collision" else 6 for c in contacts]
+            g_map = np.zeros((6 * len(contacts), sum(sizes)))
+            col = 0
+            for k, (c, n) in enumerate(zip(contacts, sizes, strict=True)):
+                block = g_map[6 * k : 6 * k + 6, col : col + n]
+                if n == 3:
+                    x, y, z = c.point_world.tolist()
+                    block[:] = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (0, -z, y), (z, 0, -x), (-y, x, 0))
+                else:
+                    block[:] = _eye(6)
+                col += n
+            h = fit.gram @ g_map
+            sol = _solve_normal(g_map.T @ h, g_map.T @ fit.atb, tol)[0]
+            self._set_identified(contacts, sizes, sol)
+            return
         cols = []
         sizes = []
         for c in contacts:
@@ -901,6 +960,11 @@ class Isolator:
             return
         a = np.concatenate(cols, axis=1)
         sol = _lstsq_rank(a, tau[rows], self.config.rank_tolerance)[0]
+        self._set_identified(contacts, sizes, sol)
+
+    @staticmethod
+    def _set_identified(contacts: list[ContactEstimate], sizes: list[int], sol: np.ndarray):
+        """Write the identified wrenches (3 unknowns per collision, 6 per end effector)."""
         k = 0
         for c, n in zip(contacts, sizes, strict=True):
             if n == 3:
@@ -1077,44 +1141,70 @@ def _lstsq_rank(a: np.ndarray, b: np.ndarray, rel_tol: float = 1e-3):
     the null space) and the singular values, largest first; vt and s are None when the rank
     is certified full without them.
 
-    For tolerances of at least 1e-6 the small Gram matrix g = a^T a does the work. Usually its
-    Cholesky factor certifies full rank: sigma_min(a)^2 >= 1 / trace(g^-1) and sigma_max(a)^2
-    <= trace(g), so sigma_min / sigma_max > rel_tol when rel_tol^2 trace(g) trace(g^-1) < 1;
-    then x = g^-1 a^T b. Otherwise its eigen-decomposition gives the same rank and null space as
-    an SVD of a (eigenvalues exact to ~1e-16 of the largest, so singular value ratios down to
-    ~1e-8 are resolved); the solution carries a relative error of about cond(a)^2 * 1e-16 <=
-    1e-10. Both decompositions are Eigen's, through eigenpy (Pinocchio's binding layer): on
-    6-30 unknowns they cost a third of numpy.linalg's per call. Tighter tolerances (exact
-    data, the ideal analysis) use the SVD of a.
+    For tolerances of at least 1e-6 the small Gram matrix g = a^T a does the work
+    (``_solve_normal``). Tighter tolerances (exact data, the ideal analysis) use the SVD of a.
     """
     if rel_tol >= _GRAM_MIN_TOL:
-        g = a.T @ a
-        n = g.shape[0]
-        if n == 0:
-            return np.zeros(0), 0, None, None
-        eye = _eye(n)
-        llt = eigenpy.LLT(g)
-        if llt.info() == _SUCCESS:
-            g_inv = llt.solve(eye)
-            # traces as dot products with the flattened identity
-            tr_inv = float(g_inv.reshape(-1) @ eye.reshape(-1))
-            if (
-                tr_inv > 0.0
-                and rel_tol * rel_tol * tr_inv * float(g.reshape(-1) @ eye.reshape(-1)) < 1.0
-            ):
-                return g_inv @ (a.T @ b), n, None, None
-        es = eigenpy.SelfAdjointEigenSolver(g)
-        lam, v = es.eigenvalues()[::-1], es.eigenvectors()[:, ::-1]  # largest first
-        s = np.sqrt(np.maximum(lam, 0.0))
-        rank = int(np.count_nonzero(s > rel_tol * s[0]))
-        vr = v[:, :rank]
-        x = vr @ ((vr.T @ (a.T @ b)) / lam[:rank])
-        return x, rank, v.T, s
+        return _solve_normal(a.T @ a, a.T @ b, rel_tol)
     u, s, vt = np.linalg.svd(a, full_matrices=a.shape[0] < a.shape[1])
     tol = rel_tol * (s[0] if s.size else 0.0)
     rank = int(np.sum(s > tol))
     coef = (u[:, :rank].T @ b) / s[:rank]
     return vt[:rank].T @ coef, rank, vt, s
+
+
+def _solve_spd3(g: np.ndarray, rhs: np.ndarray, rel_tol: float) -> tuple | None:
+    """x = g^-1 rhs for a symmetric (3, 3) g, in floats (cofactors), when the rank test of
+    ``_solve_normal`` certifies full rank (rel_tol^2 trace(g) trace(g^-1) < 1); else None."""
+    (a, b, c), (_, d, e), (_, _, f) = g.tolist()
+    x, y, z = rhs.tolist()
+    ca, cb, cc = d * f - e * e, c * e - b * f, b * e - c * d  # first row of the adjugate
+    cd, ce, cf = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * ca + b * cb + c * cc
+    if not det > 0.0:
+        return None
+    if rel_tol * rel_tol * ((ca + cd + cf) / det) * (a + d + f) >= 1.0:
+        return None
+    inv = 1.0 / det
+    return (
+        (ca * x + cb * y + cc * z) * inv,
+        (cb * x + cd * y + ce * z) * inv,
+        (cc * x + ce * y + cf * z) * inv,
+    )
+
+
+def _solve_normal(g: np.ndarray, atb: np.ndarray, rel_tol: float):
+    """``_lstsq_rank`` from the normal equations g = a^T a, atb = a^T b (rel_tol >= 1e-6).
+
+    Usually the Cholesky factor of g certifies full rank: sigma_min(a)^2 >= 1 / trace(g^-1) and
+    sigma_max(a)^2 <= trace(g), so sigma_min / sigma_max > rel_tol when rel_tol^2 trace(g)
+    trace(g^-1) < 1; then x = g^-1 a^T b. Otherwise the eigen-decomposition of g gives the same
+    rank and null space as an SVD of a (eigenvalues exact to ~1e-16 of the largest, so singular
+    value ratios down to ~1e-8 are resolved); the solution carries a relative error of about
+    cond(a)^2 * 1e-16 <= 1e-10. Both decompositions are Eigen's, through eigenpy (Pinocchio's
+    binding layer): on 6-30 unknowns they cost a third of numpy.linalg's per call.
+    """
+    n = g.shape[0]
+    if n == 0:
+        return np.zeros(0), 0, None, None
+    eye = _eye(n)
+    llt = eigenpy.LLT(g)
+    if llt.info() == _SUCCESS:
+        g_inv = llt.solve(eye)
+        # traces as dot products with the flattened identity
+        tr_inv = float(g_inv.reshape(-1) @ eye.reshape(-1))
+        if (
+            tr_inv > 0.0
+            and rel_tol * rel_tol * tr_inv * float(g.reshape(-1) @ eye.reshape(-1)) < 1.0
+        ):
+            return g_inv @ atb, n, None, None
+    es = eigenpy.SelfAdjointEigenSolver(g)
+    lam, v = es.eigenvalues()[::-1], es.eigenvectors()[:, ::-1]  # largest first
+    s = np.sqrt(np.maximum(lam, 0.0))
+    rank = int(np.count_nonzero(s > rel_tol * s[0]))
+    vr = v[:, :rank]
+    x = vr @ ((vr.T @ atb) / lam[:rank])
+    return x, rank, v.T, s
 
 
 def _determined_blocks(vt: np.ndarray, s: np.ndarray, rank: int, nc: int) -> np.ndarray:

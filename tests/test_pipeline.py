@@ -333,6 +333,63 @@ def test_rank_revealing_least_squares_agrees_with_the_svd():
         assert np.abs(x - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
 
 
+def test_three_by_three_normal_equations_in_floats_agree_and_refuse_ill_conditioning():
+    from estimator.isolation import _solve_normal, _solve_spd3
+
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        a = rng.normal(size=(8, 3)) * rng.uniform(0.1, 10.0, 3)
+        g, rhs = a.T @ a, a.T @ rng.normal(size=8)
+        x = _solve_spd3(g, rhs, 1e-3)
+        ref, rank, vt, _ = _solve_normal(g, rhs, 1e-3)
+        assert (x is None) == (vt is not None)
+        if x is not None:
+            assert rank == 3 and np.allclose(x, ref, rtol=1e-10, atol=1e-12)
+    # singular values 1, 1, 1e-4: below the 1e-3 tolerance, refused like _solve_normal does
+    q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    g = q @ np.diag([1.0, 1.0, 1e-8]) @ q.T
+    assert _solve_spd3(g, np.ones(3), 1e-3) is None
+    assert _solve_normal(g, np.ones(3), 1e-3)[1] == 2
+
+
+def test_identification_from_the_fit_equals_identification_from_the_jacobians(talos_none):
+    # the joint-torque path re-solves the isolated contacts' wrenches from the fit's normal
+    # equations; the contact Jacobians built afresh (same configuration) give the same wrenches
+    static = StaticIsolator(talos_none, EstimatorConfig(method="jt"))
+    iso = static._analyser.iso
+    real = iso._identify
+    compared = []
+
+    def spy(contacts, tau, rows, fit=None, cands=None):
+        assert fit is not None and fit.gram is not None
+        real(contacts, tau, rows, fit, cands)
+        from_fit = [c.wrench_world.copy() for c in contacts]
+        real(contacts, tau, rows)  # without the fit: the Jacobians at the points
+        for a, c in zip(from_fit, contacts, strict=True):
+            assert np.abs(a - c.wrench_world).max() <= 1e-9 * max(1.0, np.abs(a).max())
+            compared.append(c.link)
+
+    iso._identify = spy
+    for q, c, tau, _ in _cases(talos_none, 15, seed=8):
+        est = static(q, tau)
+        assert [x.link for x in est.contacts] == [c.link]
+    assert len(compared) == 15
+    # two contacts on different arms: one fit with two bodies, one re-solve with six unknowns
+    rng = np.random.default_rng(9)
+    sampler, data = SurfaceSampler(talos_none), talos_none.model.createData()
+    arms = [
+        [n for n in talos_none.link_names if n.startswith(f"arm_{s}_")] for s in ("left", "right")
+    ]
+    pairs = 0
+    for _ in range(10):
+        q = random_configuration(talos_none, rng)
+        sampler.set_configuration(q)
+        contacts = [sampler.sample(rng, links=set(arm)) for arm in arms]
+        est = static(q, generalized_force(talos_none, data, q, contacts))
+        pairs += len(est.contacts) == 2 and not est.ambiguous
+    assert pairs >= 5 and len(compared) >= 15 + 2 * pairs
+
+
 def test_an_estimator_is_freed_without_the_cycle_collector(talos_paper, talos_none):
     # an estimator holds tens of MB of Pinocchio data; a reference cycle would keep it alive
     # until a full garbage collection (an app or a sweep building many estimators would grow)
