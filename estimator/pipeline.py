@@ -87,12 +87,13 @@ class _Analyser:
         self.children = [[index[c] for c in s.children] for s in robot.sensors]
         self.n_sensors = len(robot.sensors)
         self.known_sensor = [self.iso.known_segments.get(s.name) for s in robot.sensors]
-        self.row_chain_matrix = np.zeros(
-            (len(self.iso.row_joint), len(self.chain_names)), dtype=bool
-        )
-        self.row_chain_matrix[
-            np.arange(len(self.iso.row_joint)), self.chain_index[self.iso.row_joint]
-        ] = True
+        # (nv, 2 + chains): the rows whose detection flags the parts no sensor sees (column 0),
+        # the base (column 1) and each chain (columns 2 on): one boolean product per sample
+        joint_rows = np.arange(6, robot.nv)
+        self.row_flags = np.zeros((robot.nv, 2 + len(self.chain_names)), dtype=bool)
+        self.row_flags[self.iso.root_rows, 0] = True
+        self.row_flags[:6, 1] = True
+        self.row_flags[joint_rows, 2 + self.chain_index[self.iso.row_joint]] = True
         # (nv, S): 1 where velocity coordinate k moves the body of top sensor s
         self.top_mix = np.zeros((robot.nv, len(robot.sensors)))
         for i in self.top:
@@ -215,11 +216,13 @@ class _Analyser:
                 if msg_s:
                     seg_msgs.append(msg_s)
         over = self.detect_rows(tau_res)
+        # (boolean products: any row of the root parts, of the base, of each chain)
+        root_on, base_on, *on = (over @ self.row_flags).tolist()
         if cfg.method == "jt" or not use_ft:
             jt, rd, amb, msg = iso.joint_torque_path(
                 tau_res, iso.all_rows, iso.body_joint_set, None, "root"
             )
-        elif cfg.method == "auto" and not any(over.take(iso.root_rows).tolist()):
+        elif cfg.method == "auto" and not root_on:
             jt, rd, amb, msg = [], 0, False, ""  # nothing on the parts no sensor sees
         elif cfg.method == "auto":
             jt, rd, amb, msg = iso.joint_torque_path(
@@ -237,8 +240,6 @@ class _Analyser:
                 msg = "contact on a part no F/T sensor sees (use method 'auto' or 'jt')"
         contacts.extend(jt)
         notes = [msg, *seg_msgs] if msg else seg_msgs  # (segment messages are never empty)
-        joint_active = over[6:]
-        on = (joint_active @ self.row_chain_matrix).tolist()  # (boolean: any row of the chain)
         chain_of = self.chain_index_list
         links = []
         unisolated = False
@@ -258,8 +259,8 @@ class _Analyser:
             ambiguous=amb or seg_amb or unisolated,
             tau_ext=tau_ext,
             tau_residual=tau_res,
-            joint_active=joint_active,
-            base_active=any(over[:6].tolist()),
+            joint_active=over[6:],
+            base_active=base_on,
             chains_active=dict(zip(self.chain_names, on, strict=True)),
             segment_wrench_sensor=seg_sensor,
             sensor_motion_world=x_motion,
