@@ -511,8 +511,11 @@ class Isolator:
             path = self._quiet_paths[(candidate, body)] = np.array(rows, dtype=int)
         if not path.size:
             return True
-        pred = self.jacobian_world(body)[:, path].T @ wrench_origin
-        return not any((np.abs(pred - tau[path]) > self.row_threshold[path]).tolist())
+        # every row on the path moves the body: its rows of the full world Jacobian are the
+        # body's own (no per-body Jacobian needed)
+        pred = self.J_T.take(path, axis=0) @ wrench_origin
+        err = np.abs(pred - tau.take(path))
+        return not any((err > self.row_threshold.take(path)).tolist())
 
     def pieces_in_subtree(self, joint: int, allowed: set[str] | None) -> list[int]:
         """Pieces of the body and every body beyond it (optionally limited to some links)."""
