@@ -176,14 +176,15 @@ class NoiseConfig:
 class _ChannelLayout:
     """How one channel is corrupted: its shape, delayed parts (a deque when the whole value is
     delayed), per-element bias (None: none), the parts' draw columns (index, noise, first, end),
-    and the current block of noise (BLOCK, *shape) and, for q, base rotation vectors (BLOCK, 3)."""
+    and the current block of noise (BLOCK, *shape) and, for q, the base rotation perturbations
+    as BLOCK unit quaternions (x, y, z, w), float tuples (None: no rotation that tick)."""
 
     shape: tuple
     delayed: list | deque
     bias: np.ndarray | None
     draws: list
     noise: np.ndarray | None = None
-    rotvec: np.ndarray | None = None
+    dquat: list | None = None
 
 
 class NoiseModel:
@@ -277,7 +278,7 @@ class NoiseModel:
                     pos, joints = part[:, :3], part[:, 6:]
                     noise[:, :3] = pos + cfg.bias if cfg.bias else pos
                     noise[:, 7:] = joints + cfg.bias if cfg.bias else joints
-                    entry.rotvec = part[:, 3:6].copy()
+                    entry.dquat = _rotation_quaternions(part[:, 3:6])
                 else:
                     lead = (slice(None), *(idx if isinstance(idx, tuple) else (idx,)))
                     noise[lead] = part.reshape(noise[lead].shape)
@@ -299,7 +300,7 @@ class NoiseModel:
             if entry is None:
                 out.append(clean)
                 continue
-            delayed, bias, noise, rotvec = entry.delayed, entry.bias, entry.noise, entry.rotvec
+            delayed, bias, noise, dquat = entry.delayed, entry.bias, entry.noise, entry.dquat
             x = clean
             if isinstance(delayed, deque):  # the whole value of ``delay`` ticks ago
                 delayed.append(np.array(clean, dtype=float))
@@ -313,27 +314,29 @@ class NoiseModel:
                 x = x + bias
             if noise is not None:
                 x = x + noise[k]
-            if rotvec is not None:
-                x[3:7] = _perturb_quat_xyzw(x[3:7], rotvec[k])
+            if dquat is not None and dquat[k] is not None:
+                x[3:7] = _perturb_quat_xyzw(x[3:7].tolist(), dquat[k])
             out.append(x)
         return tuple(out)
 
 
-def _perturb_quat_xyzw(q_xyzw: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
-    angle = math.sqrt(rotvec.dot(rotvec))  # = np.linalg.norm, bit for bit
-    if angle < 1e-15:
-        return q_xyzw
-    half = 0.5 * angle
-    sin_half = math.sin(half)
-    x2, y2, z2 = (a / angle * sin_half for a in rotvec.tolist())
-    w2 = math.cos(half)
-    x1, y1, z1, w1 = q_xyzw.tolist()
-    out = np.array(
-        [
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        ]
-    )
-    return out / math.sqrt(out.dot(out))
+def _rotation_quaternions(rotvec: np.ndarray) -> list:
+    """(n, 3) rotation vectors [rad] -> n unit quaternions (x, y, z, w) as float tuples, None
+    for a rotation below 1e-15 rad."""
+    angle = np.sqrt(np.einsum("ij,ij->i", rotvec, rotvec))
+    small = angle < 1e-15
+    scale = np.sin(0.5 * angle) / np.where(small, 1.0, angle)
+    quat = np.column_stack((rotvec * scale[:, None], np.cos(0.5 * angle)))
+    return [None if s else tuple(r) for s, r in zip(small.tolist(), quat.tolist(), strict=True)]
+
+
+def _perturb_quat_xyzw(q_xyzw, dq_xyzw) -> tuple:
+    """The unit quaternion q * dq (both (x, y, z, w) float sequences), renormalised."""
+    x1, y1, z1, w1 = q_xyzw
+    x2, y2, z2, w2 = dq_xyzw
+    x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    n = 1.0 / math.sqrt(x * x + y * y + z * z + w * w)
+    return (x * n, y * n, z * n, w * n)

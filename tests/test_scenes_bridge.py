@@ -186,3 +186,35 @@ def test_noise_drawn_in_blocks_equals_one_draw_per_channel_and_tick():
         torque = (prev_ft if prev_ft is not None else ft)[:, 3:] + 0.2
         np.testing.assert_array_equal(got[3][:, 3:], torque)
         prev_ft = ft
+
+
+def test_configuration_noise_moves_position_and_joints_and_rotates_the_base_quaternion():
+    from scenes.bridge import ChannelNoise, NoiseConfig, NoiseModel
+
+    std = 2e-3
+    model = NoiseModel(NoiseConfig(q=ChannelNoise(std=std), seed=5))
+    rng = np.random.default_rng(5)  # the model's draws, q's part of each tick: p, rotation, joints
+    data = np.random.default_rng(1)
+    nq = 12
+    for _ in range(NoiseModel.BLOCK + 10):  # across a block boundary
+        quat = data.standard_normal(4)
+        q = np.r_[data.standard_normal(3), quat / np.linalg.norm(quat), data.standard_normal(5)]
+        got = model.apply_all(q, np.zeros(11), np.zeros(5), None)[0]
+        z = std * rng.standard_normal(nq - 1)
+        np.testing.assert_array_equal(got[:3], q[:3] + z[:3])
+        np.testing.assert_array_equal(got[7:], q[7:] + z[6:])
+        # the base orientation turned by the rotation vector z[3:6] (in the base frame)
+        angle = np.linalg.norm(z[3:6])
+        dx, dy, dz = z[3:6] / angle * np.sin(angle / 2)
+        dw = np.cos(angle / 2)
+        x, y, zq, w = q[3:7]
+        want = np.array(
+            [
+                w * dx + x * dw + y * dz - zq * dy,
+                w * dy - x * dz + y * dw + zq * dx,
+                w * dz + x * dy - y * dx + zq * dw,
+                w * dw - x * dx - y * dy - zq * dz,
+            ]
+        )
+        np.testing.assert_allclose(got[3:7], want / np.linalg.norm(want), rtol=0, atol=1e-15)
+        assert abs(np.linalg.norm(got[3:7]) - 1.0) < 1e-15
