@@ -250,6 +250,27 @@ def jacobian_t_view(data) -> np.ndarray:
     return jac_t
 
 
+def live_placements(model, data) -> list:
+    """Per joint, ``data.oMi[j]`` as one object kept for the data's lifetime: it reads
+    Pinocchio's storage, so it follows every later kinematics call (indexing ``data.oMi`` builds
+    a new proxy per access). Checked once: after moving the base by 1 m along x, every kept
+    placement must have moved with it (pin==4.1.0 with eigenpy 3.13 does)."""
+    kept = [data.oMi[j] for j in range(model.njoints)]
+    q = pin.neutral(model)
+    pin.forwardKinematics(model, data, q)
+    before = [m.translation[0] for m in kept[1:]]
+    q[0] += 1.0
+    pin.forwardKinematics(model, data, q)
+    if not all(
+        abs(m.translation[0] - x - 1.0) < 1e-9 for m, x in zip(kept[1:], before, strict=True)
+    ):
+        raise EstimatorError(
+            "this Pinocchio build does not keep Data.oMi elements as live references; the "
+            "estimator relies on it (pin==4.1.0 with eigenpy 3.13 does)"
+        )
+    return kept
+
+
 def _picker(indices: list[int]):
     """``seq -> tuple(seq[i] for i in indices)`` in one call (itemgetter, any length)."""
     if len(indices) == 1:

@@ -24,7 +24,7 @@ import eigenpy
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import jacobian_t_view
+from .dynamics import jacobian_t_view, live_placements
 from .geometry import line_piece_interval
 from .model import RobotModel
 from .types import ContactEstimate, EstimatorConfig
@@ -68,7 +68,7 @@ class Isolator:
         self.data = robot.model.createData()
         # live views of the data's joint placements and world Jacobian (Pinocchio writes into
         # them in place; reading them through ``data`` builds a new proxy per access)
-        self.oMi = self.data.oMi
+        self.oMi = live_placements(self.model, self.data)
         self.J_T = jacobian_t_view(self.data)  # (nv, 6)
         self._jac_cache: dict[int, np.ndarray] = {}
         # (segment, body joint) -> (k,) 1.0 where the segment's internal row k moves the body
