@@ -253,8 +253,9 @@ def jacobian_t_view(data) -> np.ndarray:
 def live_placements(model, data) -> list:
     """Per joint, ``data.oMi[j]`` as one object kept for the data's lifetime: it reads
     Pinocchio's storage, so it follows every later kinematics call (indexing ``data.oMi`` builds
-    a new proxy per access). Checked once: after moving the base by 1 m along x, every kept
-    placement must have moved with it (pin==4.1.0 with eigenpy 3.13 does)."""
+    a new proxy per access). Checked once: after moving the free-flyer base (the model's first
+    joint) by 1 m along x, every kept placement must have moved with it (pin==4.1.0 with
+    eigenpy 3.13 does)."""
     kept = [data.oMi[j] for j in range(model.njoints)]
     q = pin.neutral(model)
     pin.forwardKinematics(model, data, q)

@@ -908,59 +908,37 @@ class Isolator:
         on the body, an end effector's wrench itself. The normal equations then follow from the
         fit's: G^T (a^T a) G and G^T a^T b, without the Jacobians again.
         """
+        sizes = [3 if c.kind == "collision" else 6 for c in contacts]
         if (
             fit is not None
             and fit.gram is not None
             and all(c.body_joint == k.joint for c, k in zip(contacts, cands, strict=True))
         ):
             tol = self.config.rank_tolerance
-            if len(contacts) == 1 and contacts[0].kind == "collision":
-                # one pushing force: three unknowns, solved in floats
-                c = contacts[0]
-                x, y, z = c.point_world.tolist()
-                g_map = np.array(
-                    (
-                        (1.0, 0.0, 0.0),
-                        (0.0, 1.0, 0.0),
-                        (0.0, 0.0, 1.0),
-                        (0.0, -z, y),
-                        (z, 0.0, -x),
-                        (-y, x, 0.0),
-                    )
-                )
+            if sizes == [3]:  # one pushing force: three unknowns, solved in floats
+                g_map = _force_map(contacts[0].point_world)
                 f = _solve_spd3(g_map.T @ fit.gram @ g_map, g_map.T @ fit.atb, tol)
                 if f is not None:
-                    c.wrench_world = np.array((*f, 0.0, 0.0, 0.0))
+                    contacts[0].wrench_world = np.array((*f, 0.0, 0.0, 0.0))
                     return
-            sizes = [3 if c.kind == "collision" else 6 for c in contacts]
             g_map = np.zeros((6 * len(contacts), sum(sizes)))
             col = 0
             for k, (c, n) in enumerate(zip(contacts, sizes, strict=True)):
-                block = g_map[6 * k : 6 * k + 6, col : col + n]
-                if n == 3:
-                    x, y, z = c.point_world.tolist()
-                    block[:] = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (0, -z, y), (z, 0, -x), (-y, x, 0))
-                else:
-                    block[:] = _eye(6)
+                g_map[6 * k : 6 * k + 6, col : col + n] = (
+                    _force_map(c.point_world) if n == 3 else _eye(6)
+                )
                 col += n
             h = fit.gram @ g_map
             sol = _solve_normal(g_map.T @ h, g_map.T @ fit.atb, tol)[0]
             self._set_identified(contacts, sizes, sol)
             return
-        cols = []
-        sizes = []
-        for c in contacts:
-            jw = self.jacobian_world(c.body_joint)[:, rows]
-            if c.kind == "collision":
-                p = c.point_world
-                # force f at p: generalized force = (J_lin^T + J_ang^T [p]x) f
-                cols.append(jw[:3].T + jw[3:].T @ _skew(p))
-                sizes.append(3)
-            else:
-                cols.append(jw.T)
-                sizes.append(6)
-        if not cols:
+        if not contacts:
             return
+        cols = []
+        for c, n in zip(contacts, sizes, strict=True):
+            jw_t = self.jacobian_world(c.body_joint)[:, rows].T
+            # force f at p: generalized force = (J_lin^T + J_ang^T [p]x) f
+            cols.append(jw_t @ _force_map(c.point_world) if n == 3 else jw_t)
         a = np.concatenate(cols, axis=1)
         sol = _lstsq_rank(a, tau[rows], self.config.rank_tolerance)[0]
         self._set_identified(contacts, sizes, sol)
@@ -1106,9 +1084,20 @@ def _about(w_origin: np.ndarray, point: np.ndarray) -> np.ndarray:
     )
 
 
-def _skew(p: np.ndarray) -> np.ndarray:
-    x, y, z = p.tolist()
-    return np.array((0.0, -z, y, z, 0.0, -x, -y, x, 0.0)).reshape(3, 3)
+def _force_map(point: np.ndarray) -> np.ndarray:
+    """(6, 3) [I; [p]x]: a force f at the point p as the wrench (f, p x f) about the world
+    origin."""
+    x, y, z = point.tolist()
+    return np.array(
+        (
+            (1.0, 0.0, 0.0),
+            (0.0, 1.0, 0.0),
+            (0.0, 0.0, 1.0),
+            (0.0, -z, y),
+            (z, 0.0, -x),
+            (-y, x, 0.0),
+        )
+    )
 
 
 _FILLED: dict[tuple[int, float], np.ndarray] = {}
