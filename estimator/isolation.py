@@ -231,14 +231,19 @@ class Isolator:
         over = (np.abs(internal.take(idx)) > self.row_threshold.take(idx)).tolist()
         return internal, set(compress(joints, over))
 
-    def segment_consistent(self, sensor_name, body_joint, w_seg_origin, tau_ext, children):
-        """Whether one contact on ``body_joint`` explains the joint torques inside the segment."""
+    def segment_consistent(self, sensor_name, body_joint, w_seg_origin, internal_tau) -> bool:
+        """Whether one contact on ``body_joint`` explains the joint torques inside the segment.
+
+        Args:
+            internal_tau: (nv,) from ``segment_internal``: the subtrees beyond the segment
+                already removed on its internal rows.
+        """
         joints = self.segment_joints[sensor_name]
         if not joints:
             return True
         idx = self.segment_rows_internal[sensor_name]
-        pred = self._rows_force(sensor_name, idx, [(body_joint, w_seg_origin), *children])
-        err = np.abs(tau_ext.take(idx) - pred)
+        pred = self._rows_force(sensor_name, idx, [(body_joint, w_seg_origin)])
+        err = np.abs(internal_tau.take(idx) - pred)
         return not any((err > self.row_threshold.take(idx)).tolist())
 
     def _rows_force(self, sensor_name, idx, loads) -> np.ndarray:

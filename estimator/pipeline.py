@@ -167,7 +167,10 @@ class _Analyser:
                     # the segment only check that assumption
                     single = iso.ft_segment_contact(s.name, w_seg[i])
                     if single.isolated and not iso.segment_consistent(
-                        s.name, single.body_joint, w_seg_lag[i], tau_ext, children
+                        s.name,
+                        single.body_joint,
+                        w_seg_lag[i],
+                        iso.segment_internal(s.name, tau_ext, children)[0],
                     ):
                         seg_amb = True
                         seg_msgs.append(
@@ -189,9 +192,7 @@ class _Analyser:
                 if (
                     len(leaves) <= 1
                     and single.isolated
-                    and iso.segment_consistent(
-                        s.name, single.body_joint, w_seg_lag[i], tau_ext, children
-                    )
+                    and iso.segment_consistent(s.name, single.body_joint, w_seg_lag[i], inner_tau)
                 ):
                     contacts.append(single)
                     continue
