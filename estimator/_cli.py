@@ -77,6 +77,35 @@ def robot_for_sensor_names(robot: RobotModel, names: Sequence[str], where: str) 
     return robot.with_sensors(specs)
 
 
+def add_threshold_arguments(p, defaults) -> None:
+    """``--joint-threshold``, ``--force-threshold``, ``--moment-threshold`` on parser ``p``, with
+    the defaults of ``defaults`` (an ``EstimatorConfig``)."""
+    p.add_argument(
+        "--joint-threshold", type=float, default=defaults.joint_threshold, help="[N m] per joint"
+    )
+    p.add_argument(
+        "--force-threshold",
+        type=float,
+        default=defaults.base_force_threshold,
+        help="[N] on the base force and on each sensor segment's force",
+    )
+    p.add_argument(
+        "--moment-threshold",
+        type=float,
+        default=defaults.base_moment_threshold,
+        help="[N m] on the base moment and on each sensor segment's moment",
+    )
+
+
+def known_contacts_argument(text: str, robot: RobotModel) -> tuple[str, ...]:
+    """The links of a comma-separated ``--known-contacts`` value, each checked on ``robot``."""
+    known = tuple(x for x in text.split(",") if x)
+    for link in known:
+        if not robot.has_link(link):
+            raise unknown_name("link in --known-contacts", link, robot.link_names)
+    return known
+
+
 def require_array(
     arrays: dict, key: str, where: str, shape: tuple, *, finite: bool = True
 ) -> np.ndarray:

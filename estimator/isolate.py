@@ -46,7 +46,9 @@ import numpy as np
 from ._cli import (
     LAYOUT_HELP,
     ROBOT_HELP,
+    add_threshold_arguments,
     check_unit_quaternions,
+    known_contacts_argument,
     load_robot_checked,
     read_npz,
     require_array,
@@ -169,21 +171,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="ESTIMATES.json")
     p.add_argument("--method", default="auto", help=f"one of {METHODS} (default auto)")
     p.add_argument("--layout", default=None, help=LAYOUT_HELP)
-    p.add_argument(
-        "--joint-threshold", type=float, default=d.joint_threshold, help="[N m] per joint"
-    )
-    p.add_argument(
-        "--force-threshold",
-        type=float,
-        default=d.base_force_threshold,
-        help="[N] on the base force and on each sensor segment's force",
-    )
-    p.add_argument(
-        "--moment-threshold",
-        type=float,
-        default=d.base_moment_threshold,
-        help="[N m] on the base moment and on each sensor segment's moment",
-    )
+    add_threshold_arguments(p, d)
     p.add_argument(
         "--known-contacts",
         default=None,
@@ -203,10 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = load_cases(args.inp, robot)
     known = cases["known_contacts"]
     if args.known_contacts is not None:
-        known = tuple(x for x in args.known_contacts.split(",") if x)
-        for link in known:
-            if not robot.has_link(link):
-                raise unknown_name("link in --known-contacts", link, robot.link_names)
+        known = known_contacts_argument(args.known_contacts, robot)
     if args.calibration:  # at rest: only the offsets (tau_ext = M a + n - tau_meas + o_tau)
         cal = Calibration.load(args.calibration, robot)
         cases["tau_ext"] = cases["tau_ext"] + np.r_[np.zeros(6), cal.joint_offset]

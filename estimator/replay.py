@@ -63,6 +63,8 @@ import numpy as np
 
 from ._cli import (
     ROBOT_HELP,
+    add_threshold_arguments,
+    known_contacts_argument,
     load_robot_checked,
     read_npz,
     require_array,
@@ -334,16 +336,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="auto", help=f"one of {METHODS} (default auto)")
     p.add_argument("--dt", type=float, default=None, help="sample time [s] (default: the log's)")
     p.add_argument("--acceleration", default=d.acceleration, help=f"one of {ACCELERATION_SOURCES}")
-    p.add_argument("--joint-threshold", type=float, default=d.joint_threshold, help="[N m]")
-    p.add_argument(
-        "--force-threshold", type=float, default=d.base_force_threshold, help="[N] base, sensors"
-    )
-    p.add_argument(
-        "--moment-threshold",
-        type=float,
-        default=d.base_moment_threshold,
-        help="[N m] base, sensors",
-    )
+    add_threshold_arguments(p, d)
     p.add_argument("--known-contacts", default="", help="comma-separated end-effector links")
     p.add_argument("--calibration", default=None, metavar="CAL.toml", help="estimator.calibrate")
     p.add_argument(
@@ -381,10 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     layout = args.layout or string_scalar(arrays, "layout", args.log)
     robot = load_robot_checked(args.robot or log_robot, layout)
     log = _validate(arrays, args.log, robot)
-    known = tuple(x for x in args.known_contacts.split(",") if x)
-    for link in known:
-        if not robot.has_link(link):
-            raise unknown_name("link in --known-contacts", link, robot.link_names)
+    known = known_contacts_argument(args.known_contacts, robot)
     dt = args.dt if args.dt is not None else log.dt
     config = threshold_config(
         joint=args.joint_threshold,
