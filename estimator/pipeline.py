@@ -15,9 +15,11 @@ from .friction import Calibration
 from .guard import StepGuard, finite, recover
 from .isolation import Candidate, Isolator
 from .model import RobotModel
+from .stiction import rest_band
 from .types import ACCELERATION_SOURCES, METHODS, Estimate, EstimatorConfig, Measurement
 from .weighting import (
     ResidualWindow,
+    band_identify,
     best_guesses,
     row_sigma_floor,
     row_sigma_isolation,
@@ -78,6 +80,13 @@ def _check_config(robot: RobotModel, config: EstimatorConfig) -> None:
         isinstance(w, (int, float, np.floating, np.integer)) and math.isfinite(w) and w >= 0
     ):
         raise EstimatorError(f"isolation_window must be a finite number of seconds >= 0, got {w!r}")
+    if not isinstance(config.stiction_band, (bool, np.bool_)):
+        raise EstimatorError(f"stiction_band must be True or False, got {config.stiction_band!r}")
+    if config.stiction_band and config.calibration is None:
+        raise EstimatorError(
+            "stiction_band needs a calibration: its Coulomb terms are the friction band "
+            "(EstimatorConfig.calibration)"
+        )
     if config.calibration is not None:
         if not isinstance(config.calibration, Calibration):
             raise EstimatorError("calibration must be an estimator.friction.Calibration or None")
@@ -141,6 +150,8 @@ class _Analyser:
         if config.calibration is not None:
             self.row_bias[6:] = config.calibration.coulomb / math.sqrt(3.0)
         self.sigma_floor = row_sigma_floor(self.iso.nominal_row_threshold, config.threshold_sigma)
+        # (nv,) friction band of each row this sample (estimator.stiction; None = off)
+        self.band: np.ndarray | None = np.zeros(robot.nv) if config.stiction_band else None
 
     def _joint_torque_path(self, tau_res: np.ndarray, over: np.ndarray, rows, joints, *args, **kw):
         """``Isolator.joint_torque_path`` on the windowed and weighted residual (when set), its
@@ -156,10 +167,18 @@ class _Analyser:
             res = iso.joint_torque_path(
                 tau_res * (scale if self.weighted else 1.0), rows, joints, *args, **kw
             )
+        band = self.band
+        # with the band: the noise alone (the band is the friction), on the plain rows
+        sigma_n = None if band is None else row_sigma_isolation(sigma, n, np.zeros_like(sigma))
         if self.config.best_guess_chi2 and res.ambiguous:
             allowed = args[0] if args else None
-            with weighted_rows(iso, scale, True):
-                best_guesses(iso, res, tau_res * scale, rows, joints, allowed)
+            if sigma_n is not None:  # the band-aware cost (estimator.stiction)
+                best_guesses(iso, res, tau_res, rows, joints, allowed, band, sigma_n)
+            else:
+                with weighted_rows(iso, scale, True):
+                    best_guesses(iso, res, tau_res * scale, rows, joints, allowed)
+        if sigma_n is not None:
+            band_identify(iso, res.contacts, tau_res, rows, band, sigma_n)
         return res
 
     def detect_segments(self, wrench_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +206,9 @@ class _Analyser:
         """
         robot, cfg, iso = self.robot, self.config, self.iso
         iso.update_kinematics(q)
+        if self.band is not None:  # joints at rest this sample (contract: |qd| < v_s)
+            c = cfg.calibration
+            self.band[6:] = rest_band(c.coulomb, v[6:], c.smoothing_velocity)
         contacts = []
         tau_res = tau_ext
         seg_rd, seg_amb, seg_msgs = 0, False, []
@@ -609,7 +631,12 @@ class Estimator:
                 int(round(cfg.isolation_window / cfg.dt)), cfg.threshold_sigma
             )
         a.weighted = cfg.weighted_rows
-        on = cfg.weighted_rows or cfg.isolation_window > 0 or cfg.best_guess_chi2
+        on = (
+            cfg.weighted_rows
+            or cfg.isolation_window > 0
+            or cfg.best_guess_chi2
+            or cfg.stiction_band
+        )
         # each row's noise: measured by the NoiseTracker (adaptive thresholds), else the floor
         a.row_sigma = a.sigma_floor.copy() if on else None
 

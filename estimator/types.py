@@ -125,6 +125,13 @@ class EstimatorConfig:
             thresholds below the noise) the full isolation runs every this many samples; the
             samples between report the last isolation's contacts, ``truncated`` and
             ``ambiguous`` (``estimator.alarm``). 0 or 1 = isolate every sample.
+        stiction_band: streaming only, needs ``calibration``: the joint-torque path treats
+            the friction of each joint at rest (|qd| below the calibration's smoothing
+            velocity) as an unknown torque in [-c, c] (c its Coulomb term): the wrenches are
+            identified with a dead-zone loss in units of noise (no cost inside the band, a
+            small centring prior) and, with ``best_guess_chi2``, best guesses compare bodies
+            by the misfit beyond the bands plus an Occam term (``estimator.stiction``). False
+            = least squares as before.
     """
 
     dt: float = 1e-3
@@ -174,6 +181,8 @@ class EstimatorConfig:
     isolation_window: float = 0.0
     best_guess_chi2: bool = False
     noise_alarm_decimation: int = 20
+    # (session 10, static friction as a bounded unknown: off keeps exact results)
+    stiction_band: bool = False
 
 
 @dataclass(kw_only=True)

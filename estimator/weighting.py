@@ -133,18 +133,35 @@ def weighted_rows(iso, scale: np.ndarray, on: bool = True):
         iso.row_threshold[:] = thresholds
 
 
-def best_guesses(iso, res, tau_w: np.ndarray, rows, joints, allowed_links) -> None:
+def best_guesses(
+    iso, res, tau_w: np.ndarray, rows, joints, allowed_links, band=None, sigma=None
+) -> None:
     """Re-choose the body of each best guess in ``res`` (a ``PathResult``) by chi-square.
 
     Args:
         tau_w: (nv,) the weighted residual (tau / sigma); the isolator is weighted alike.
+            With ``band`` (``EstimatorConfig.stiction_band``): the plain residual, and each
+            body's cost is the friction-band misfit plus the Occam term of its hypothesis
+            (``estimator.stiction``: a residual within the band is no evidence against it).
+        band, sigma: (nv,) friction band half-widths and noise of each row (plain rows).
     """
     from .isolation.search import Candidate
+    from .stiction import band_lstsq, occam
 
     robot = iso.robot
     known = {c.link: c for c in iso.known}
     tau_rows, thr_rows = tau_w[rows], iso.row_threshold[rows]
     active = iso.active_joints(tau_w, joints)
+
+    def cost(cands) -> tuple[float, np.ndarray]:
+        """(chi-square of the hypothesis ``cands``, the last body's wrench (6,))."""
+        if band is None:
+            f = iso.fit_set(cands, rows, tau_rows, thr_rows, {})
+            return f.resid_norm**2, f.w[-6:]
+        a = np.concatenate([iso.jacobian_world(c.joint)[:, rows] for c in cands]).T
+        fit = band_lstsq(a, tau_rows, band[rows], sigma[rows], rel_tol=iso.config.rank_tolerance)
+        return fit.chi2 + occam(a, band[rows], sigma[rows]), fit.w[-6:]
+
     for k, c in enumerate(res.contacts):
         if not (c.guess and c.alternatives):
             continue
@@ -158,15 +175,14 @@ def best_guesses(iso, res, tau_w: np.ndarray, rows, joints, allowed_links) -> No
                 others.append(Candidate(joint=o.body_joint, kind="free", link=o.link))
         bodies = [c.body_joint] + [robot.link_joint_id(a) for a in c.alternatives]
         chi2 = {}
-        fits = {}
+        wrenches = {}
         for b in dict.fromkeys(bodies):
             cand = Candidate(joint=b, kind="free", link=robot.joint_first_link(b))
-            f = iso.fit_set([*others, cand], rows, tau_rows, thr_rows, {})
-            chi2[b], fits[b] = f.resid_norm**2, f
+            chi2[b], wrenches[b] = cost([*others, cand])
         best = min(chi2, key=chi2.get)
         if best == c.body_joint or chi2[best] + CHI2_MARGIN > chi2[c.body_joint]:
             continue
-        wk = fits[best].w[-6:]
+        wk = wrenches[best]
         taken = {o.joint for o in others}
         following = iso.pieces_following(best, active, taken, allowed_links)
         point, piece, x0, d, _ = iso.isolate_line(wk, following)
@@ -175,3 +191,40 @@ def best_guesses(iso, res, tau_w: np.ndarray, rows, joints, allowed_links) -> No
         res.contacts[k] = iso.guess_contact(
             cand, wk, c.method, c.segment, point, piece, x0, d, following, rivals
         )
+
+
+def band_identify(iso, contacts, tau: np.ndarray, rows, band, sigma) -> None:
+    """Re-solve the wrenches of ``contacts`` with the friction band (``estimator.stiction``).
+
+    Unknowns as in ``Identification.identify``: a force at the point of an isolated contact
+    (``collision``), a 6D wrench at a known end effector, and a 6D wrench on the body of a best
+    guess or an un-isolated contact (reported about its point, or the world origin without
+    one). The rows are the plain residual's; ``band``, ``sigma``: (nv,) each row's friction
+    band half-width and noise.
+    """
+    from .isolation.identification import force_map, wrench_about
+    from .stiction import band_lstsq
+
+    if not contacts:
+        return
+    cols, sizes = [], []
+    for c in contacts:
+        jw_t = iso.jacobian_world(c.body_joint)[:, rows].T
+        if c.kind == "collision":
+            cols.append(jw_t @ force_map(c.point_world))  # f at p: (J_lin^T + J_ang^T [p]x) f
+            sizes.append(3)
+        else:
+            cols.append(jw_t)
+            sizes.append(6)
+    a = np.concatenate(cols, axis=1)
+    fit = band_lstsq(a, tau[rows], band[rows], sigma[rows], rel_tol=iso.config.rank_tolerance)
+    k = 0
+    for c, n in zip(contacts, sizes, strict=True):
+        x = fit.w[k : k + n]
+        k += n
+        if n == 3:
+            c.wrench_world = np.concatenate([x, np.zeros(3)])
+        elif np.all(np.isfinite(c.point_world)):
+            c.wrench_world = wrench_about(x, c.point_world)
+        else:
+            c.wrench_world = x.copy()

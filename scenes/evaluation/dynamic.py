@@ -103,6 +103,8 @@ class RunSpec:
 
 
 _ROBOTS: dict = {}
+# (position [m], force) targets of section 7 per robot: beyond them an isolated tick is silent
+SILENT_TARGETS = {"talos": (0.02, 0.05), "g1": (0.03, 0.08)}
 
 
 def cached_robot(name: str, layout: str):
@@ -334,6 +336,17 @@ def _variant_report(log: _VariantLog, spec: RunSpec) -> dict:
     scorer = log.scorer
     events = []
     matches = []  # every scored sample's match, every event
+    # silent failures: isolated, but on a wrong body or off by more than the targets
+    pos_t, force_t = SILENT_TARGETS.get(spec.robot, SILENT_TARGETS["talos"])
+
+    def silent(ms, wrong_only=False):
+        far = [
+            not wrong_only and (m.position_error_m > pos_t or m.force_error_rel > force_t)
+            for m in ms
+        ]
+        bad = [m.isolated and (not m.same_body or f) for m, f in zip(ms, far, strict=True)]
+        return sum(bad) / len(bad) if bad else None
+
     for i, p in enumerate(spec.pushes):
         ev = scorer.events[_push_name(i)]
         sm = scorer.summary(ev.name)
@@ -359,6 +372,7 @@ def _variant_report(log: _VariantLog, spec: RunSpec) -> dict:
                 "position_error_smoothed_m": sm.position_error_smoothed_m,
                 "force_error_smoothed": sm.force_error_smoothed,
                 "scored_ticks": sm.scored_ticks,
+                "silent_failure_rate": silent(scorer.scored_matches(ev.name)),
             }
         )
         matches += scorer.scored_matches(ev.name)
@@ -388,6 +402,8 @@ def _variant_report(log: _VariantLog, spec: RunSpec) -> dict:
         "unisolated_rate": sum(m.contact is not None and not m.isolated for m in matches) / n
         if n
         else None,
+        "silent_failure_rate": silent(matches),
+        "silent_wrong_link_rate": silent(matches, wrong_only=True),
         "detected_events": sum(e["detect_delay_ms"] is not None for e in events),
         "n_events": len(events),
         "detect_delay_median_ms": float(np.median(delays)) if delays else None,
