@@ -37,8 +37,9 @@ and a row inside its band h_i = mu / s_i^2, t_i = 0. The minimiser of that quadr
 weighted least squares sqrt(h) A w = sqrt(h) (r - t) (a Newton step: the quadratic is L's own
 second-order model where O does not change). Newton steps from the plain weighted fit, each
 followed by a backtracking line search on L itself (L is only C^1 at the band edges), stop
-when O and the signs repeat: then the step is the exact minimiser (finite termination, as an
-active-set method). ``band_lstsq``.
+when O and the signs repeat after a full step: then the step is the exact minimiser (finite
+termination, as an active-set method), or when L stops decreasing (rows that sit on a band
+edge can make the active set alternate). ``band_lstsq``.
 
 Hypothesis comparison with the band. A residual within the band is no evidence against a
 hypothesis: the dead-zone part of L, chi2_band = sum_i dz_i(e_i)^2 / sigma_i^2 at the band
@@ -65,6 +66,7 @@ from .isolation.linalg import lstsq_rank
 
 PRIOR = 1e-2  # mu: weight of the centring prior relative to the dead zone's
 MAX_NEWTON = 30  # Newton steps of ``band_lstsq`` (each one weighted least squares)
+STALL = 1e-12  # relative decrease of L below which the Newton steps stop
 WRENCH_SCALE = 100.0  # lambda [N, N m]: prior scale of a wrench component in ``occam``
 
 
@@ -170,13 +172,15 @@ def band_lstsq(
         if new_value > value:
             break
         w = w + t * step
-        value = new_value
+        gain, value = value - new_value, new_value
         e = r - a @ w
         o_new, s_new = np.abs(e) > band, np.sign(e)
         same = np.array_equal(o_new, outside) and np.array_equal(s_new[o_new], signs[o_new])
         outside, signs = o_new, s_new
         if same and t == 1.0:
             break  # the quadratic of this active set is L's, and w is its minimiser
+        if gain <= STALL * (1.0 + value):
+            break  # (rows that sit on their band edge: L no longer decreases)
     d = dead_zone(e, band)
     return BandFit(
         w=w,

@@ -720,6 +720,12 @@ SENSOR_CONDITIONS = (
 )
 
 
+def _mean_of(values):
+    """Mean of the values that are not None (None when there are none)."""
+    xs = [float(x) for x in values if x is not None]
+    return sum(xs) / len(xs) if xs else None
+
+
 def _met(value, target) -> bool:
     return target is None or (value is not None and value <= target)
 
@@ -772,6 +778,7 @@ def sensor_tables(sx: dict) -> list[dict]:
                     _pct(f),
                     _pct(w),
                     _pct(_median([e["miss_rate"] for e in evs])),
+                    _pct(_mean_of([e.get("silent_failure_rate") for e in evs])),
                     fa,
                     tgt,
                     None if met is None else ("yes" if met else "no"),
@@ -787,6 +794,7 @@ def sensor_tables(sx: dict) -> list[dict]:
                         _pct(e["force_error_median"]),
                         _pct(e["wrong_link_rate"]),
                         _pct(e["miss_rate"]),
+                        _pct(e.get("silent_failure_rate")),
                         e["detect_delay_ms"],
                     ]
                 )
@@ -806,6 +814,7 @@ def sensor_tables(sx: dict) -> list[dict]:
                 "median force error [%]",
                 "wrong link [%]",
                 "missed ticks [%]",
+                "silent failures [%] (mean over pushes)",
                 "false alarms in idle",
                 "target",
                 "target met",
@@ -823,6 +832,7 @@ def sensor_tables(sx: dict) -> list[dict]:
                 "median force error [%]",
                 "wrong link [%]",
                 "missed ticks [%]",
+                "silent failures [%]",
                 "detection delay [ms]",
             ],
             per_push,

@@ -15,7 +15,9 @@ them, set to the identified joints' median), plus the base-twist filter
 (``base_twist_filter_time`` with the accelerometer) where the base twist is noisy: the
 base-twist rows add white noise 1e-3 (m/s, rad/s) on the base twist. Since session 9 'after'
 also isolates from the residual averaged over the push (``EstimatorConfig.isolation_window``) and
-re-chooses best guesses by chi-square (``best_guess_chi2``): ``AFTER_ISOLATION``.
+re-chooses best guesses by chi-square (``best_guess_chi2``): ``AFTER_ISOLATION`` (since
+session 10 with a 10 ms window instead of 50 ms). 'jt_band' is 'after' with static friction as a
+bounded unknown (``EstimatorConfig.stiction_band``, ``estimator.stiction``).
 
 Layout "distal" (TALOS's real sensors: F/T at ankles and wrists, joint torques elsewhere,
 method "auto") gets its own rows: there thigh and shin pushes are identifiable (the ankle
@@ -45,8 +47,13 @@ CALIBRATION_SEED = 901
 CALIBRATION_MOTION = "wave"  # scenes.controller.MotionConfig.kind of the calibration recording
 # EstimatorConfig.noisy_sensors(): adaptive thresholds and the 5 ms F/T wrench filter
 NOISY_SENSORS = {"adaptive_thresholds": True, "threshold_sigma": 8.0, "wrench_filter_time": 0.005}
-# what 'after' adds to the calibration on the joint-torque path (estimator.weighting)
-AFTER_ISOLATION = {"isolation_window": 0.05, "best_guess_chi2": True}
+# what 'after' adds to the calibration on the joint-torque path (estimator.weighting); the
+# window was 0.05 s in session 9: 0.01 s is better on every torso and pelvis push (session 10,
+# docs/evaluation/sensors/README.md: a long mean mixes residuals of a swaying robot)
+AFTER_ISOLATION = {"isolation_window": 0.01, "best_guess_chi2": True}
+# the friction band (estimator.stiction), measured on the jt path as its own variant 'jt_band'
+# ('after' plus the band); not in 'after': it did not help
+BAND = {"stiction_band": True}
 LEG_PUSH_LINKS = ("leg_left_3_link", "leg_right_4_link")  # thigh, shin: jt-unidentifiable
 # report.py's conditions of the section, beyond its own: (key prefix, label, targets, [skip])
 EXTRA_CONDITIONS = (
@@ -71,10 +78,15 @@ EXTRA_CONDITIONS = (
 NOTE = (
     "Since session 9, 'after' on the joint-torque path also isolates from the residual "
     "averaged over the push (`EstimatorConfig.isolation_window = "
-    f"{AFTER_ISOLATION['isolation_window']:g}` s, restarted when a row leaves the mean by more "
+    f"{AFTER_ISOLATION['isolation_window']:g}` s since session 10, 0.05 s before; restarted "
+    "when a row leaves the mean by more "
     "than 8 sigma of its noise) and gives a best guess to the rival body with the smallest "
     "residual in units of noise (`best_guess_chi2`; a guess stays a guess); 'calibrated' is the "
-    "calibration alone (session 8's 'after'). Thigh and shin pushes are not identifiable on "
+    "calibration alone (session 8's 'after'); 'band' is 'after' with the friction band "
+    "(`stiction_band`: the friction of each joint at rest an unknown in [-c, c]). 'silent "
+    "failures' are the scored ticks reported isolated but on a wrong body or off by more than "
+    "the targets (2 cm / 5 % TALOS, 3 cm / 8 % G1), the mean over the pushes. "
+    "Thigh and shin pushes are not identifiable on "
     "the jt path with "
     "the feet as known contacts (on a planted leg the hip rows repeat the base rows); the jt "
     "rows are also given without them, and layout `distal` (TALOS's real sensors: F/T at "
@@ -221,7 +233,8 @@ def variants(
 ) -> tuple:
     """(name, EstimatorConfig overrides) of the before / after estimators; on the jt path also
     "jt_calibrated", the calibration alone (the 'after' of session 8), so the effect of
-    ``AFTER_ISOLATION`` shows on its own. ``layout_distal``: the F/T (auto) variants only."""
+    ``AFTER_ISOLATION`` shows on its own, and "jt_band", 'after' with the friction band
+    (``BAND``). ``layout_distal``: the F/T (auto) variants only."""
     feet = TALOS_FEET if robot == "talos" else G1_FEET
     common = {**NOISY_SENSORS, "known_contacts": feet}
     after = {"base_twist_filter_time": BASE_FILTER_TIME} if base_filter else {}
@@ -230,6 +243,7 @@ def variants(
         ("jt_before", {"method": "jt", **common}),
         ("jt_calibrated", jt_cal_only),
         ("jt_after", {**jt_cal_only, **AFTER_ISOLATION}),
+        ("jt_band", {**jt_cal_only, **AFTER_ISOLATION, **BAND}),
     ]
     if with_ft:
         ft_after = {**common, **after, "calibration": cal}
