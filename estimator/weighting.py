@@ -29,14 +29,20 @@ Under noise that is often a saturated hypothesis: a hip link next to a planted l
 unknowns as the rows it moves and fits anything, so it beats a pelvis push that leaves the
 noise as its residual. In units of noise the comparison is a likelihood ratio: each rival is
 refitted in place of the guess, and the guess goes to the smallest chi-square if it is lower
-than the current guess's by ``CHI2_MARGIN``. The contact stays a guess either way.
+than the current guess's by ``CHI2_MARGIN``. The contact stays a guess either way. With
+``EstimatorConfig.stiction_band`` the cost is the misfit beyond the friction bands plus an
+Occam term (``estimator.stiction``), and ``band_identify`` re-solves every contact's wrench with
+the band after the search.
 
 Window (``EstimatorConfig.isolation_window``). Identification is linear in tau: while one
 contact acts unchanged, the mean of the residual over n samples carries the same contact with
 its white noise divided by sqrt(n) (the observer's output is correlated over about 1 / K_O,
 so the gain is sqrt(n K_O dt) or so). The window restarts when detection starts and whenever a
 row leaves the window's mean by more than ``threshold_sigma`` of its noise (the contact
-changed: its onset, a moving force); it keeps at most ``isolation_window`` seconds.
+changed: its onset, a moving force); it keeps at most ``isolation_window`` seconds. A long
+window lags a robot that sways under the push (its mean mixes residuals of configurations the
+current Jacobians do not describe), and under joint-velocity noise the restart rule hardly ever
+fires: section 7 uses 10 ms (docs/evaluation/sensors/README.md, session 10).
 """
 
 from __future__ import annotations
