@@ -82,6 +82,7 @@ def export_scenario(
         server.initial_camera.look_at = CAMERA_LOOK_AT
         view = SceneView(server)
         view.layers.labels = True
+        view.layers.support = True  # the demos show the feet loads (static/README.md)
         state: dict = {"rec": None, "frames": 0, "last": None}
 
         def on_frame(frame) -> None:

@@ -394,6 +394,7 @@ class App:
                 "truth": gui.add_checkbox("True contacts (translucent purple)", True),
                 "estimate": gui.add_checkbox("Estimates (solid blue)", True),
                 "ft": gui.add_checkbox("F/T sensor wrenches (green)", False),
+                "support": gui.add_checkbox("End-effector loads (feet, hands)", False),
                 "labels": gui.add_checkbox("3D labels", False),
             }
             lo, hi = LIMITS["force_scale_m_per_n"]
@@ -622,8 +623,7 @@ class App:
             on_drag=self._on_link_drag,
             link_body=robot.link_body,
         )
-        if hasattr(self, "accuracy"):
-            self.accuracy.rebuilt()
+        self.accuracy.rebuilt()
         if robot.ranges is not None:
             self.view.layers.fit_robot(robot.height_m, robot.ranges.click_default_n, robot.weight_n)
         self._chains = dict(robot.chains_v)

@@ -35,6 +35,8 @@ UNSURE_COLOR = (240, 228, 66)  # Okabe-Ito yellow: detected but not isolable (li
 FT_COLOR = (0, 158, 115)  # Okabe-Ito bluish green: external wrench seen by each F/T sensor
 DETECTED_TINT = (86, 180, 233)  # Okabe-Ito sky blue: link with an isolated collision
 COLLISION_COLOR = (150, 150, 150)
+SKY_LIGHT = (255, 255, 255)  # hemisphere light from above and from the floor (RGB)
+GROUND_LIGHT = (170, 170, 180)
 TRUE_OPACITY = 0.45  # the sleeve of a true force, translucent so the estimate shows inside
 TRACE_S = 3.0  # the last push fades out over this much simulated time [s]
 TRACE_OPACITY = 0.35
@@ -66,6 +68,10 @@ class Layers:
     truth: bool = True
     estimate: bool = True
     ft: bool = True
+    # end-effector loads (a foot's ground reaction, true and estimated): off by default, they
+    # are not collisions, and drawn up from the sole they run inside the leg (only a sliver
+    # between the shins shows, a blue-and-purple patch one could read as a contact)
+    support: bool = False
     labels: bool = False
     force_scale_m_per_n: float = 0.003
     support_scale_m_per_n: float = 0.001
@@ -212,11 +218,13 @@ def sphere_mesh(centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.
 
 @dataclasses.dataclass
 class EstimateMarks:
-    """What the estimate layer draws [m]: solid arrows and dots for isolated contacts (and end
-    effectors), translucent balls and faded arrows for best guesses."""
+    """What the estimate layer draws [m]: solid arrows and dots for isolated contacts,
+    translucent balls and faded arrows for best guesses; the end-effector loads (drawn on the
+    support layer) as solid arrows."""
 
     solid_arrows: np.ndarray  # (N, 2, 3) tail, tip
     solid_points: np.ndarray  # (N, 3)
+    support_arrows: np.ndarray  # (E, 2, 3) end-effector loads at the support scale
     guess_centers: np.ndarray  # (G, 3)
     guess_radii: np.ndarray  # (G,)
     guess_arrows: np.ndarray  # (G, 2, 3)
@@ -246,8 +254,9 @@ def estimate_marks(est: Estimate | None, layers: Layers) -> EstimateMarks:
         )
 
     return EstimateMarks(
-        solid_arrows=np.concatenate([arrows(iso, s), arrows(ee, layers.support_scale_m_per_n)]),
-        solid_points=np.array([c.point_world for c in iso + ee], float).reshape(-1, 3),
+        solid_arrows=arrows(iso, s),
+        solid_points=np.array([c.point_world for c in iso], float).reshape(-1, 3),
+        support_arrows=arrows(ee, layers.support_scale_m_per_n),
         guess_centers=np.array([c.point_world for c in guesses], float).reshape(-1, 3),
         guess_radii=np.array([guess_radius_m(c.spread, cap) for c in guesses], float),
         guess_arrows=arrows(guesses, s),
@@ -296,6 +305,14 @@ class SceneView:
         # more times per frame (TALOS: 4 x 160k triangles), which a software-rendering
         # browser cannot keep up with (scripts/two_tabs.py)
         self.scene.configure_default_lights(cast_shadow=False)
+        # No image-based lighting: viser's default environment map (an HDR image, filtered into
+        # a cube map when a page loads) costs a software-rendering browser ~10x per frame (one
+        # page: 0.25 -> 2.4 frames/s, scripts/two_tabs.py); a hemisphere light, sky to floor,
+        # gives the shading it gave (every side of a link lit, the top brighter)
+        self.scene.configure_environment_map(None)
+        self.scene.add_light_hemisphere(
+            "/light/hemisphere", sky_color=SKY_LIGHT, ground_color=GROUND_LIGHT, intensity=1.0
+        )
 
     def base_color(self, body: str) -> tuple[int, int, int] | None:
         """The colour ``body``'s mesh shows when no detection tints it (None: no such mesh)."""
@@ -540,7 +557,7 @@ class SceneView:
             self._draw_env(frame.env)
 
             # Truth: pushes press on their point (arrow head at the point, ball there);
-            # environment contacts (one per foot) push up from the sole, at the support scale.
+            # environment contacts (one per foot, the support layer) push up from the sole.
             tc = frame.true_contacts
             push_like = [c for c in tc if c.kind in ("push", "impactor")]
             env = merge_floor_contacts([c for c in tc if c.kind not in ("push", "impactor")])
@@ -570,7 +587,7 @@ class SceneView:
                 ball_radius=3.0 * r,
             )
             self._overlay_mesh(
-                "truth/support",
+                "support/truth",
                 seg_env,
                 TRUE_COLOR,
                 TRUE_OPACITY,
@@ -580,13 +597,15 @@ class SceneView:
             )
             self._draw_trace(frame, s, cap, r)
 
-            # Estimates: isolated contacts get a solid dot and a thin solid arrow (pushes at
-            # the push scale, end-effector loads at the support scale); best guesses get a
+            # Estimates: isolated contacts get a solid dot and a thin solid arrow at the push
+            # scale (end-effector loads: a thin solid arrow at the support scale, on the
+            # support layer); best guesses get a
             # translucent ball of their spread and a faded arrow, no dot; other non-isolable
             # contacts only tint their link and carry a label (never drawn as if the point
             # were known).
             marks = estimate_marks(est, lay)
             self._overlay_arrows("estimate/arrows", marks.solid_arrows, EST_COLOR, 0.8 * r)
+            self._overlay_arrows("support/estimate", marks.support_arrows, EST_COLOR, 0.8 * r)
             self._overlay_points("estimate/points", marks.solid_points, EST_COLOR, 2.5 * r)
             self._overlay_shapes(
                 "estimate/guess_regions",

@@ -57,21 +57,48 @@ ROBOT_TRIANGLES = 12_000  # a frame drawing this many triangles has drawn the ro
 # first frame whose WebGL draw calls drew ROBOT_TRIANGLES triangles.
 RECORDER_JS = r"""
 (() => {
-  const pp = { log: [], frames: [], batches: [], robotAt: null, frameTris: 0, maxTris: 0 };
+  const pp = { log: [], frames: [], batches: [], robotAt: null, frameTris: 0,
+    maxTris: 0, frameMs: [], gl: { bufferBytes: 0, bufferMs: 0, programs: 0, programMs: 0,
+    draws: 0, drawsAtRobot: null } };
   window.__pp = pp;
   const raf = window.requestAnimationFrame.bind(window);
   window.requestAnimationFrame = (cb) => raf((ts) => {
-    if (pp.frameTris >= ROBOT_TRIANGLES && pp.robotAt === null) pp.robotAt = Date.now();
+    if (pp.frameTris >= ROBOT_TRIANGLES && pp.robotAt === null) {
+      pp.robotAt = Date.now();
+      pp.gl.drawsAtRobot = pp.gl.draws;
+    }
     pp.maxTris = Math.max(pp.maxTris, pp.frameTris);
     pp.frameTris = 0;
+    pp.gl.draws = 0;
     if (pp.frames.length < 200000) pp.frames.push(Date.now());
+    const t0 = performance.now();
     cb(ts);
+    if (pp.frameMs.length < 200000) pp.frameMs.push([Date.now(), performance.now() - t0]);
   });
   const P = WebGL2RenderingContext.prototype;
   const count = (name, tris) => {
     const f = P[name];
-    P[name] = function (...a) { pp.frameTris += tris(a); return f.apply(this, a); };
+    P[name] = function (...a) {
+      pp.frameTris += tris(a);
+      pp.gl.draws += 1;
+      return f.apply(this, a);
+    };
   };
+  const timed = (name, note) => {
+    const f = P[name];
+    P[name] = function (...a) {
+      const t0 = performance.now();
+      const r = f.apply(this, a);
+      note(a, performance.now() - t0);
+      return r;
+    };
+  };
+  timed("bufferData", (a, ms) => {
+    pp.gl.bufferBytes += a[1] && a[1].byteLength ? a[1].byteLength : 0;
+    pp.gl.bufferMs += ms;
+  });
+  timed("linkProgram", (a, ms) => { pp.gl.programs += 1; pp.gl.programMs += ms; });
+  timed("getProgramParameter", (a, ms) => { pp.gl.programMs += ms; });
   count("drawElements", (a) => a[1] / 3);
   count("drawArrays", (a) => a[2] / 3);
   count("drawElementsInstanced", (a) => (a[1] / 3) * a[4]);
@@ -239,6 +266,82 @@ def wait_live(page, t_open: float, timeout_s: float = LIVE_TIMEOUT_S) -> tuple[f
     return tuple(float("nan") if w is None else w / 1e3 - t_open for w in (clock, robot))
 
 
+BREAKDOWN_JS = r"""
+() => {
+  const pp = window.__pp;
+  const nav = performance.getEntriesByType("navigation")[0];
+  const at = (ms) => (nav && ms > 0 ? performance.timeOrigin + ms : null);
+  return {
+    html: at(nav && nav.responseEnd),
+    dom: at(nav && nav.domContentLoadedEventEnd),
+    load: at(nav && nav.loadEventEnd),
+    firstBatch: pp.batches.length ? pp.batches[0] : null,
+    batchesToRobot: pp.robotAt === null ? null : pp.batches.filter((w) => w <= pp.robotAt).length,
+    firstFrame: pp.frames.length ? pp.frames[0] : null,
+    framesToRobot: pp.robotAt === null ? null : pp.frames.filter((w) => w <= pp.robotAt).length,
+    robot: pp.robotAt,
+    firstClock: pp.log.length ? pp.log[0][0] : null,
+    clockRuns: pp.log.length >= 3 ? pp.log[2][0] : null,
+    gl: pp.gl,
+  };
+}
+"""
+
+
+def breakdown(page, t_open: float) -> dict:
+    """When tab 2's milestones happened [s after it was opened]: HTML received, DOM ready, page
+    loaded (scripts run), first websocket message batch, first animation frame, first frame
+    drawing the robot, first and third shown clock; what WebGL did until then (bytes uploaded
+    with bufferData and the time in those calls, shader programs linked and the time in
+    linkProgram/getProgramParameter, draw calls in the robot's first frame)."""
+    b = page.evaluate(BREAKDOWN_JS)
+    keys = ("html", "dom", "load", "firstBatch", "firstFrame", "robot", "firstClock", "clockRuns")
+    out = {k: (None if b[k] is None else b[k] / 1e3 - t_open) for k in keys}
+    out["batches_to_robot"], out["frames_to_robot"] = b["batchesToRobot"], b["framesToRobot"]
+    out["gl"] = b["gl"]
+    return out
+
+
+def frame_costs(page, w0: float, w1: float) -> dict:
+    """Median wall interval between animation frames and median time spent in one frame's
+    callbacks (main thread) [ms] over [w0, w1] (wall ms)."""
+    frames, cost = page.evaluate(
+        f"() => [window.__pp.frames.filter((w) => w >= {w0} && w <= {w1}),"
+        f" window.__pp.frameMs.filter((e) => e[0] >= {w0} && e[0] <= {w1}).map((e) => e[1])]"
+    )
+    gaps = np.diff(frames) if len(frames) > 1 else np.array([np.nan])
+    return {
+        "frame_interval_ms": float(np.median(gaps)),
+        "frame_callback_ms": float(np.median(cost)) if cost else float("nan"),
+    }
+
+
+def initial_state(url: str, timeout_s: float = 60.0) -> dict:
+    """What a new client is sent before it can show the page: a websocket client's bytes and
+    messages until it holds the robot's meshes and a status text with the clock, and the time
+    that took [s]."""
+    from app.wsclient import ScriptedClient
+
+    c = ScriptedClient(url)
+    t0 = time.time()
+    c.connect()
+    deadline = t0 + timeout_s
+    while time.time() < deadline:
+        robot = [n for n in c.scene_names if n.startswith("/robot/")]
+        if robot and TIME_RE.search(c.all_text()):
+            break
+        time.sleep(0.01)
+    out = {
+        "seconds": time.time() - t0,
+        "bytes": c.bytes_received,
+        "messages": c.messages_received,
+        "robot_nodes": len([n for n in c.scene_names if n.startswith("/robot/")]),
+        "types": dict(c.types.most_common(6)),
+    }
+    c.close()
+    return out
+
+
 def summarize_tab(state: dict, w0: float, w1: float) -> dict:
     log = [e for e in state["log"] if w0 <= e[0] <= w1]
     walls = [e[0] for e in state["log"]]
@@ -286,9 +389,13 @@ def one_run(mode: str, seconds: float, reference: bool, shots: str | None, run: 
             tab2.goto(app.url)
             out["tab2_clock_s"], out["tab2_robot_s"] = wait_live(tab2, t_open2)
             out["tab2_live_s"] = max(out["tab2_clock_s"], out["tab2_robot_s"])
+            out["tab2_breakdown"] = breakdown(tab2, t_open2)
             w0 = time.time() * 1e3
             time.sleep(seconds)
             w1 = time.time() * 1e3
+            out["tab1_frames"] = frame_costs(tab1, w0, w1)
+            out["tab2_frames"] = frame_costs(tab2, w0, w1)
+            out["initial_state"] = initial_state(app.url)
             s1, s2 = pp_state(tab1), pp_state(tab2)
             f1 = tab1.evaluate(f"() => window.__pp.frames.filter((w) => w >= {w0}).length")
             f2 = tab2.evaluate(f"() => window.__pp.frames.filter((w) => w >= {w0}).length")
@@ -350,6 +457,36 @@ def print_run(r: dict) -> None:
         print(
             f"  {name}: {s['updates']} clock updates, longest stall {s['longest_stall_s']:.1f} s, "
             f"clock rate {s['clock_rate']:.2f} sim s / s, {s['fps']:.1f} frames/s{extra}"
+        )
+    if "tab2_breakdown" in r:
+        b = r["tab2_breakdown"]
+
+        def f(k):
+            return "-" if b[k] is None else f"{b[k]:.1f}"
+
+        g = b["gl"]
+        print(
+            f"  tab 2 after opening [s]: HTML {f('html')}, DOM {f('dom')}, loaded {f('load')}, "
+            f"first message batch {f('firstBatch')}, first frame {f('firstFrame')}, robot drawn "
+            f"{f('robot')} ({b['frames_to_robot']} frames, {b['batches_to_robot']} batches), "
+            f"first clock {f('firstClock')}, clock runs {f('clockRuns')}"
+        )
+        print(
+            f"  tab 2 WebGL until then: {g['bufferBytes'] / 1e6:.1f} MB bufferData in "
+            f"{g['bufferMs']:.0f} ms, {g['programs']} programs linked ({g['programMs']:.0f} ms in "
+            f"link/status calls), {g['drawsAtRobot']} draw calls in the robot's first frame"
+        )
+        for name in ("tab1", "tab2"):
+            fc = r[f"{name}_frames"]
+            print(
+                f"  {name} frames: median interval {fc['frame_interval_ms']:.0f} ms, median "
+                f"callback time {fc['frame_callback_ms']:.0f} ms"
+            )
+        st = r["initial_state"]
+        print(
+            f"  a new websocket client holds the robot and the clock after {st['seconds']:.2f} s: "
+            f"{st['bytes'] / 1e6:.2f} MB in {st['messages']} messages "
+            f"({st['robot_nodes']} robot nodes; {st['types']})"
         )
     print(f"  {r['load_end']}", flush=True)
 
