@@ -454,3 +454,28 @@ def test_a_guess_ball_radius_is_its_spread_clamped_to_a_visible_range(spread, ex
     assert guess_radius_m(spread, 0.6) == pytest.approx(expected)
     text = guess_label(_guess_or_isolated(True, spread).contacts[0])
     assert ("± ? cm" in text) == math.isnan(spread)
+
+
+def test_end_effector_loads_are_drawn_on_their_own_layer_which_is_off_by_default():
+    import dataclasses
+
+    from app.view import Layers, estimate_marks
+
+    est = _guess_or_isolated(False)
+    foot = dataclasses.replace(
+        est.contacts[0],
+        link="left_sole_link",
+        point_world=np.array([0.0, 0.1, 0.0]),
+        wrench_world=np.r_[0.0, 0, 450.0, 0, 0, 0],
+        kind="end_effector",
+    )
+    est = dataclasses.replace(est, contacts=[est.contacts[0], foot])
+    assert not Layers().support
+    marks = estimate_marks(est, Layers())
+    assert len(marks.solid_arrows) == 1 and len(marks.solid_points) == 1  # the push only
+    assert len(marks.support_arrows) == 1
+    np.testing.assert_allclose(marks.support_arrows[0, 0], [0.0, 0.1, 0.0])  # up from the sole
+    assert marks.support_arrows[0, 1, 2] > 0.0
+    overlays, _ = _draw_headless(est)
+    assert overlays["estimate/arrows"].visible
+    assert not overlays["support/estimate"].visible
