@@ -289,6 +289,7 @@ class SceneView:
         self.scene = server.scene
         self.link_handles: dict[str, viser.MeshHandle] = {}
         self.collision_handles: dict[str, viser.MeshHandle] = {}
+        self._collision_meshes: dict[str, LinkMesh] = {}
         self._base_colors: dict[str, tuple[int, int, int]] = {}
         self._tints: dict[str, tuple[int, int, int]] = {}
         self._overlays: dict[str, object] = {}
@@ -368,7 +369,14 @@ class SceneView:
                 h.on_drag("left", modifier="cmd/ctrl")(on_drag)
             self.link_handles[link] = h
             self._base_colors[link] = m.color
-        for link, m in collision.items():
+        # the collision layer's meshes are sent when it is first shown: off by default, they
+        # would be a third of what every new page must receive and build before it shows
+        self._collision_meshes = dict(collision)
+        if self.layers.collision:
+            self._add_collision_meshes()
+
+    def _add_collision_meshes(self) -> None:
+        for link, m in self._collision_meshes.items():
             self.collision_handles[link] = self.scene.add_mesh_simple(
                 f"/collision/{link}",
                 m.vertices_link,
@@ -547,6 +555,8 @@ class SceneView:
                     self._tints[link] = tint
                 if h.visible != lay.robot:
                     h.visible = lay.robot
+            if lay.collision and not self.collision_handles:
+                self._add_collision_meshes()
             for link, h in self.collision_handles.items():
                 pose = frame.link_poses_world.get(link)
                 if pose is not None and lay.collision:
