@@ -33,3 +33,24 @@ def test_display_meshes_meet_the_budget_and_keep_the_shape():
     r = np.linalg.norm(out["ball"].vertices_link, axis=1)
     np.testing.assert_array_less(np.abs(r - 0.1), 0.003)  # still the ball, within 3 mm
     assert display_meshes(meshes, max_faces=10**6)["ball"] is meshes["ball"]  # under budget
+
+
+def test_no_robot_mesh_colour_is_near_a_contact_or_estimate_colour():
+    # the page tells truth, estimate, F/T and detection apart by colour; a robot part of one of
+    # those colours would read as a contact (TALOS's grippers are orange, G1 is grey)
+    import estimator
+    from app.assets import load_urdf_meshes
+    from app.view import DETECTED_TINT, EST_COLOR, FT_COLOR, TRUE_COLOR, UNSURE_COLOR
+
+    palette = np.array([TRUE_COLOR, EST_COLOR, FT_COLOR, UNSURE_COLOR, DETECTED_TINT], float)
+    for name in ("talos", "g1"):
+        robot = estimator.load_robot(name)
+        meshes = load_urdf_meshes(robot.urdf_path, tuple(robot.package_dirs), "visual")
+        colours = np.array(sorted({m.color for m in meshes.values()}), float)
+        assert len(colours) >= 2
+        # a grey (no hue: channels within 20 of each other) reads as no palette colour; a
+        # coloured part must be far from every palette colour
+        hued = colours[np.ptp(colours, axis=1) > 20.0]
+        assert len(hued) < len(colours)  # TALOS's and G1's bodies are grey
+        distance = np.linalg.norm(hued[:, None, :] - palette[None, :, :], axis=2)
+        assert distance.size == 0 or distance.min() > 100.0, (name, hued, distance.min())
