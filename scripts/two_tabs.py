@@ -15,6 +15,12 @@ until it is live; then tab 2 is opened and the script measures
   tab 2, sampled every 0.1 s of wall time), each tab's clock updates and its longest stall,
   and its frame rate (animation frames per second).
 
+For tab 2 it also prints when its milestones came (HTML, DOM, page loaded, first websocket
+message batch, first animation frame, robot drawn, first and third clock), what WebGL did until
+the robot was drawn (bytes uploaded, shader programs linked and the time in those calls, draw
+calls per frame), each tab's median frame interval and main-thread time per frame, and what a
+new websocket client is sent (bytes and messages of the initial state plus 1 s of updates).
+
 What a tab shows is recorded inside the page: a MutationObserver notes (wall clock, shown t)
 each time the status text changes, and requestAnimationFrame callbacks are counted; both
 pages share the machine's clock. "--mode pages" opens both tabs in one browser context,
@@ -318,21 +324,24 @@ def frame_costs(page, w0: float, w1: float) -> dict:
 
 def initial_state(url: str, timeout_s: float = 60.0) -> dict:
     """What a new client is sent before it can show the page: a websocket client's bytes and
-    messages until it holds the robot's meshes and a status text with the clock, and the time
-    that took [s]."""
+    messages until it holds a status text with the clock and no new mesh has come for 1 s, and
+    the time until its last mesh came [s]."""
     from app.wsclient import ScriptedClient
 
     c = ScriptedClient(url)
     t0 = time.time()
     c.connect()
     deadline = t0 + timeout_s
+    meshes, last_mesh = -1, time.time()
     while time.time() < deadline:
-        robot = [n for n in c.scene_names if n.startswith("/robot/")]
-        if robot and TIME_RE.search(c.all_text()):
+        n = c.types["MeshMessage"]
+        if n != meshes:
+            meshes, last_mesh = n, time.time()
+        if meshes > 0 and TIME_RE.search(c.all_text()) and time.time() - last_mesh > 1.0:
             break
         time.sleep(0.01)
     out = {
-        "seconds": time.time() - t0,
+        "seconds": last_mesh - t0,
         "bytes": c.bytes_received,
         "messages": c.messages_received,
         "robot_nodes": len([n for n in c.scene_names if n.startswith("/robot/")]),
@@ -484,8 +493,8 @@ def print_run(r: dict) -> None:
             )
         st = r["initial_state"]
         print(
-            f"  a new websocket client holds the robot and the clock after {st['seconds']:.2f} s: "
-            f"{st['bytes'] / 1e6:.2f} MB in {st['messages']} messages "
+            f"  a new websocket client has its last mesh after {st['seconds']:.2f} s; the initial "
+            f"state and 1 s of updates: {st['bytes'] / 1e6:.2f} MB in {st['messages']} messages "
             f"({st['robot_nodes']} robot nodes; {st['types']})"
         )
     print(f"  {r['load_end']}", flush=True)
