@@ -592,8 +592,8 @@ class SimLoop(_FrameSource):
                 return False
             self._add_push(cmd, origin="click", client_id=req.client_id)
             self._note(
-                f"push on {cmd.link}: {np.linalg.norm(cmd.force_world):.0f} N for "
-                + ("until cleared" if cmd.duration_s is None else f"{cmd.duration_s:g} s"),
+                f"push on {cmd.link}: {np.linalg.norm(cmd.force_world):.0f} N "
+                + ("until cleared" if cmd.duration_s is None else f"for {cmd.duration_s:g} s"),
                 req.client_id,
             )
         elif isinstance(req, rq.ApplyPush):
