@@ -128,12 +128,14 @@ def test_poses_keep_streaming_while_the_robot_moves_and_the_page_shows_the_rtf(a
 
 
 def test_a_click_whose_ray_misses_everything_does_nothing(app, client):
-    before = app.sim.latest()
-    n_push = len(before.pushes)
+    def clicked(frame):  # a scenario an earlier test loaded may still push on its own
+        return [p for p in frame.pushes if p.origin == "click"]
+
+    n_push = len(clicked(app.sim.latest()))
     client.click_node(f"/robot/{LINK}", (0.0, 0.0, 3.0), (0.0, 0.0, 1.0))  # into the sky
     f, ev = wait_for(app, lambda f: "ignored" in f.last_event)
     assert ev
-    assert len(f.pushes) <= n_push
+    assert len(clicked(f)) <= n_push
     assert not f.fallen
     # the browser that clicked is told why nothing happened
     assert wait_until(lambda: any("missed" in n for n in client.notifications()))
