@@ -15,11 +15,12 @@ until it is live; then tab 2 is opened and the script measures
   tab 2, sampled every 0.1 s of wall time), each tab's clock updates and its longest stall,
   and its frame rate (animation frames per second).
 
-For tab 2 it also prints when its milestones came (HTML, DOM, page loaded, first websocket
-message batch, first animation frame, robot drawn, first and third clock), what WebGL did until
-the robot was drawn (bytes uploaded, shader programs linked and the time in those calls, draw
-calls per frame), each tab's median frame interval and main-thread time per frame, and what a
-new websocket client is sent (bytes and messages of the initial state plus 1 s of updates).
+For tab 2 it also prints when its milestones came (HTML, DOM, page loaded, websocket worker
+started, first websocket message batch handled by the page, first animation frame, robot
+drawn, first and third clock), what WebGL did until the robot was drawn (bytes uploaded,
+shader programs linked and the time in those calls, draw calls per frame), each tab's median
+frame interval and main-thread time per frame, and what a new websocket client is sent (bytes
+and messages of the initial state plus 1 s of updates).
 
 What a tab shows is recorded inside the page: a MutationObserver notes (wall clock, shown t)
 each time the status text changes, and requestAnimationFrame callbacks are counted; both
@@ -111,6 +112,7 @@ RECORDER_JS = r"""
   count("drawArraysInstanced", (a) => (a[2] / 3) * a[3]);
   const W = window.Worker;
   window.Worker = function (...args) {
+    if (pp.workerAt === undefined) pp.workerAt = Date.now();
     const w = new W(...args);
     w.addEventListener("message", () => {
       if (pp.batches.length < 200000) pp.batches.push(Date.now());
@@ -281,6 +283,7 @@ BREAKDOWN_JS = r"""
     html: at(nav && nav.responseEnd),
     dom: at(nav && nav.domContentLoadedEventEnd),
     load: at(nav && nav.loadEventEnd),
+    worker: pp.workerAt === undefined ? null : pp.workerAt,
     firstBatch: pp.batches.length ? pp.batches[0] : null,
     batchesToRobot: pp.robotAt === null ? null : pp.batches.filter((w) => w <= pp.robotAt).length,
     firstFrame: pp.frames.length ? pp.frames[0] : null,
@@ -301,7 +304,17 @@ def breakdown(page, t_open: float) -> dict:
     with bufferData and the time in those calls, shader programs linked and the time in
     linkProgram/getProgramParameter, draw calls in the robot's first frame)."""
     b = page.evaluate(BREAKDOWN_JS)
-    keys = ("html", "dom", "load", "firstBatch", "firstFrame", "robot", "firstClock", "clockRuns")
+    keys = (
+        "html",
+        "dom",
+        "load",
+        "worker",
+        "firstBatch",
+        "firstFrame",
+        "robot",
+        "firstClock",
+        "clockRuns",
+    )
     out = {k: (None if b[k] is None else b[k] / 1e3 - t_open) for k in keys}
     out["batches_to_robot"], out["frames_to_robot"] = b["batchesToRobot"], b["framesToRobot"]
     out["gl"] = b["gl"]
@@ -476,7 +489,8 @@ def print_run(r: dict) -> None:
         g = b["gl"]
         print(
             f"  tab 2 after opening [s]: HTML {f('html')}, DOM {f('dom')}, loaded {f('load')}, "
-            f"first message batch {f('firstBatch')}, first frame {f('firstFrame')}, robot drawn "
+            f"websocket worker started {f('worker')}, first message batch {f('firstBatch')}, "
+            f"first frame {f('firstFrame')}, robot drawn "
             f"{f('robot')} ({b['frames_to_robot']} frames, {b['batches_to_robot']} batches), "
             f"first clock {f('firstClock')}, clock runs {f('clockRuns')}"
         )
