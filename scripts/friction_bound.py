@@ -35,9 +35,11 @@ end. The band (``CROSS.md`` contract 2): a joint is at rest when |qd| < v_s (the
 smoothing velocity, 0.02 rad/s) and its friction is then an unknown in [-c, c]; a sliding joint
 has the model's friction -c sign(qd). MuJoCo's frictionloss is a soft constraint whose force is
 in [-c, c] at every velocity but reaches -c sign(qd) only when sliding fast, so the script
-reports both: "all": every joint in the band (exactly true of the simulation), and "rest": the
-band on the joints at rest and the model on the others (the true F can then fall outside S).
-"distal": the feet's wrenches measured (the ankle F/T sensors), every joint in the band.
+reports four variants: "all": every joint in the band (exactly true of the simulation); "rest":
+the band on the joints at rest and the model on the others (the true F can then fall outside
+S); "stuck": the band only on the joints whose realised friction is not saturated, the others'
++-c known (an oracle that knows which joints stick: what velocity information could give at
+best); "distal": the feet's wrenches measured (the ankle F/T sensors), every joint in the band.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 V_S = 0.02  # [rad/s] the calibration's smoothing velocity: |qd| below it is "at rest"
 WARM, ON, SETTLE = 1.0, 0.4, 0.02  # [s] section 7's push start, duration; the scorer's settle
-MAX_LPS = 4000  # support programs per set before the hull refinement gives up (not converged)
+MAX_LPS = 2000  # support programs per set before the hull refinement gives up (not converged)
 
 
 # ---------------------------------------------------------------------------------- the set
@@ -108,13 +110,19 @@ class Infeasible(ValueError):
 
 @dataclass(frozen=True, kw_only=True)
 class Polytope:
-    """The set's vertices (p, 3) [N]; ``converged`` False if the refinement hit ``MAX_LPS``;
-    ``dim`` the affine dimension (0: one point; 3: a solid)."""
+    """The set: its vertices (p, 3) [N], in the affine subspace origin + basis y (dim
+    ``dim``: 0 one point, 1 a segment, 2 a polygon, 3 a solid); ``converged`` False if the
+    refinement stopped at ``MAX_LPS`` support programs (the hull then lies inside the set)."""
 
     vertices: np.ndarray
+    origin: np.ndarray
+    basis: np.ndarray
     converged: bool
-    dim: int
     lps: int
+
+    @property
+    def dim(self) -> int:
+        return self.basis.shape[1]
 
     def max_distance(self, x: np.ndarray) -> float:
         """max ||F - x|| over the set (a convex function: its max is at a vertex)."""
@@ -139,32 +147,95 @@ class Polytope:
         )
         return float(np.sqrt(max(res.fun, 0.0)))
 
+    def enclosing_ball(self) -> tuple[np.ndarray, float]:
+        """(centre (3,), radius): the smallest ball holding the set. Its centre is the
+        estimate with the least worst-case error over every friction in the band that fits
+        these data; the radius is that worst case (no estimator guarantees less)."""
+        v = self.vertices
+        if len(v) == 1:
+            return v[0], 0.0
+        if self.dim == 1:
+            return 0.5 * (v[0] + v[1]), 0.5 * float(np.linalg.norm(v[1] - v[0]))
+        x0 = v.mean(axis=0)
+        t0 = float(np.max(np.sum((v - x0) ** 2, axis=1)))
+        res = minimize(
+            lambda z: z[3],
+            np.r_[x0, t0],
+            jac=lambda z: np.r_[0.0, 0.0, 0.0, 1.0],
+            constraints=(
+                {
+                    "type": "ineq",
+                    "fun": lambda z: z[3] - np.sum((v - z[:3]) ** 2, axis=1),
+                    "jac": lambda z: np.hstack((2.0 * (v - z[:3]), np.ones((len(v), 1)))),
+                },
+            ),
+            method="SLSQP",
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
+        centre = res.x[:3]
+        return centre, self.max_distance(centre)
+
     def chebyshev_centre(self) -> np.ndarray:
-        """The centre of the largest ball inside the set (the vertex mean if it is flat)."""
-        if self.dim < 3:
-            return self.vertices.mean(axis=0)
-        hull = ConvexHull(self.vertices)
-        normals, offsets = hull.equations[:, :3], hull.equations[:, 3]  # n.x + b <= 0, |n| = 1
-        cost = np.array([0.0, 0.0, 0.0, -1.0])  # maximise the radius
+        """The centre of the largest ball inside the set, within its affine subspace."""
+        if self.dim == 0:
+            return self.vertices[0]
+        y = (self.vertices - self.origin) @ self.basis
+        if self.dim == 1:
+            return self.origin + self.basis[:, 0] * 0.5 * (y.min() + y.max())
+        normals, offsets = _hull_equations(y)  # n.y + b <= 0, |n| = 1
+        d = self.dim
+        cost = np.zeros(d + 1)
+        cost[-1] = -1.0  # maximise the radius
         a_ub = np.hstack((normals, np.ones((len(normals), 1))))
-        res = linprog(cost, A_ub=a_ub, b_ub=-offsets, bounds=[(None, None)] * 4, method="highs")
+        res = linprog(cost, A_ub=a_ub, b_ub=-offsets, bounds=[(None, None)] * (d + 1))
         if res.status != 0:
             raise RuntimeError(f"Chebyshev centre: {res.message}")
-        return res.x[:3]
+        return self.origin + self.basis @ res.x[:d]
 
 
-def _affine_dim(points: np.ndarray, tol: float) -> int:
+def _hull_equations(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(normals (k, d), offsets (k,)) of the convex hull of points y (p, d), d = 1, 2 or 3:
+    n.y + b <= 0 inside, |n| = 1."""
+    if y.shape[1] == 1:
+        return np.array([[1.0], [-1.0]]), np.array([-y.max(), y.min()])
+    try:
+        hull = ConvexHull(y)
+    except QhullError:
+        hull = ConvexHull(y, qhull_options="QJ")
+    return hull.equations[:, :-1], hull.equations[:, -1]
+
+
+def _subspace(points: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(origin (3,), basis (3, d)): the affine hull of the points, directions in which they
+    spread by more than tol."""
+    origin = points.mean(axis=0)
     if len(points) < 2:
-        return 0
-    s = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
-    return int(np.sum(s > tol))
+        return origin, np.zeros((3, 0))
+    _, s, vt = np.linalg.svd(points - origin, full_matrices=False)
+    return origin, vt[s > tol].T
+
+
+_CUBE = np.array(
+    [
+        (a, b, c)
+        for a in (-1.0, 0.0, 1.0)
+        for b in (-1.0, 0.0, 1.0)
+        for c in (-1.0, 0.0, 1.0)
+        if (a, b, c) != (0.0, 0.0, 0.0)
+    ]
+)
 
 
 def polytope(fs: ForceSet, scale: float) -> Polytope | None:
     """The set's vertices by hull refinement (None if the set is unbounded: F not
-    identifiable). ``scale`` [N] sets the tolerance (1e-7 of it)."""
-    tol = 1e-7 * max(scale, 1.0)
-    points: list[np.ndarray] = []
+    identifiable).
+
+    Start from the support points in the 26 directions of a cube's faces, edges and corners;
+    then, in the affine subspace the points span, probe the outer normal of every facet of
+    their convex hull and add the support point when it lies beyond the facet by more than
+    tol = max(1e-7 ``scale`` [N], 1e-4 of the points' largest axis extent) (LP solutions
+    are exact to about 1e-9 only); stop when no facet moves. The result is the set to tol.
+    """
     lps = 0
 
     def probe(u) -> np.ndarray | None:
@@ -173,60 +244,53 @@ def polytope(fs: ForceSet, scale: float) -> Polytope | None:
         out = fs.support(u)
         return None if out is None else out[1]
 
-    for u in np.vstack((np.eye(3), -np.eye(3))):
+    points = []
+    for u in _CUBE / np.linalg.norm(_CUBE, axis=1, keepdims=True):
         p = probe(u)
         if p is None:
             return None
         points.append(p)
     pts = np.array(points)
-    dim = _affine_dim(pts, 10 * tol)
-    if dim < 3:  # a point, a segment or a flat polygon: probe the cube's 26 directions too
-        dirs = np.array(
-            [
-                (a, b, c)
-                for a in (-1, 0, 1)
-                for b in (-1, 0, 1)
-                for c in (-1, 0, 1)
-                if (a, b, c) != (0, 0, 0)
-            ],
-            dtype=float,
-        )
-        extra = [probe(u / np.linalg.norm(u)) for u in dirs]
-        pts = np.vstack((pts, np.array(extra)))
-        dim = _affine_dim(pts, 10 * tol)
-        if dim < 3:
-            return Polytope(vertices=_unique(pts, tol), converged=dim == 0, dim=dim, lps=lps)
-    checked: list[np.ndarray] = []
+    tol = max(1e-7 * max(scale, 1.0), 1e-4 * float(np.max(np.ptp(pts, axis=0))))
     converged = False
-    while lps < MAX_LPS:
-        try:
-            hull = ConvexHull(pts)
-        except QhullError:
-            hull = ConvexHull(pts, qhull_options="QJ")
+    checked: list[np.ndarray] = []
+    while True:
+        origin, basis = _subspace(pts, 10 * tol)
+        if basis.shape[1] == 0:
+            converged = True
+            break
+        if lps >= MAX_LPS:
+            break
+        y = (pts - origin) @ basis
+        normals, offsets = _hull_equations(y)
         new = []
-        for eq in hull.equations:
-            n, b = eq[:3], eq[3]
-            if any(float(n @ c) > 1.0 - 1e-12 for c in checked):
-                continue  # a facet normal already shown to support the set
-            p = probe(n)
-            if float(n @ p) > -b + tol:
+        for n_sub, b in zip(normals, offsets, strict=True):
+            u = basis @ n_sub  # unit: the basis is orthonormal
+            if any(float(u @ c) > 1.0 - 1e-12 for c in checked):
+                continue  # a normal already shown to support the set
+            p = probe(u)
+            if float(u @ p) > float(u @ origin) - b + tol:
                 new.append(p)
             else:
-                checked.append(n)
+                checked.append(u)
         if not new:
             converged = True
             break
         pts = np.vstack((pts, np.array(new)))
-    hull = ConvexHull(pts)
-    return Polytope(vertices=pts[hull.vertices], converged=converged, dim=3, lps=lps)
-
-
-def _unique(pts: np.ndarray, tol: float) -> np.ndarray:
-    out: list[np.ndarray] = []
-    for p in pts:
-        if all(np.linalg.norm(p - q) > tol for q in out):
-            out.append(p)
-    return np.array(out)
+    origin, basis = _subspace(pts, 10 * tol)
+    if basis.shape[1] == 0:
+        vertices = pts[:1]
+    else:
+        y = (pts - origin) @ basis
+        if basis.shape[1] == 1:
+            vertices = pts[[int(np.argmin(y)), int(np.argmax(y))]]
+        else:
+            try:
+                hull = ConvexHull(y)
+            except QhullError:
+                hull = ConvexHull(y, qhull_options="QJ")
+            vertices = pts[hull.vertices]
+    return Polytope(vertices=vertices, origin=origin, basis=basis, converged=converged, lps=lps)
 
 
 def minimax_radius(fs: ForceSet, f_true_band: np.ndarray, scale: float) -> float | None:
@@ -257,6 +321,8 @@ class PushSample:
         tau_ext: (nv,) true external generalized force (pushes and floor, no friction).
         friction: (nj,) realised dry-friction torque of every joint (MuJoCo frictionloss) [N m].
         coulomb: (nj,) the joints' Coulomb friction c [N m].
+        stuck: (nj,) the joint's friction is inside the band, not saturated at +-c (MuJoCo's
+            joint sticks; a saturated one slides or creeps, often below v_s).
     """
 
     t: float
@@ -268,6 +334,7 @@ class PushSample:
     tau_ext: np.ndarray
     friction: np.ndarray
     coulomb: np.ndarray
+    stuck: np.ndarray
 
 
 def section7_pushes(robot: str) -> list[tuple[str, tuple, float, int]]:
@@ -344,6 +411,7 @@ def run_push(robot: str, push, samples: int) -> list[PushSample]:
                 tau_ext=sim.true_tau_ext().copy(),
                 friction=f_mj[sim.built.dadr],
                 coulomb=coulomb,
+                stuck=np.abs(f_mj[sim.built.dadr]) < (1.0 - 1e-6) * coulomb,
             )
         )
     return out
@@ -377,11 +445,14 @@ class Figures:
     norm_min: float | None
     norm_max: float | None
     worst: float | None
-    centre: float | None
+    centre: float | None  # Chebyshev centre's error
+    radius: float | None  # the smallest ball holding S(r)
+    ball_centre: float | None  # that ball's centre's error
     zero_friction: float | None
     minimax: float | None
     inside: bool | None  # F_true in S(r) (False possible in "rest")
     converged: bool
+    lps: int = 0  # support programs of the hull refinement
 
 
 def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -> Figures:
@@ -398,6 +469,8 @@ def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -
             norm_max=None,
             worst=None,
             centre=None,
+            radius=None,
+            ball_centre=None,
             zero_friction=zero_err,
             minimax=None,
             inside=False,
@@ -409,6 +482,8 @@ def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -
             norm_max=math.inf,
             worst=math.inf,
             centre=None,
+            radius=math.inf,
+            ball_centre=None,
             zero_friction=zero_err,
             minimax=math.inf,
             inside=True,
@@ -416,15 +491,19 @@ def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -
         )
     inside = _contains(fs, F_true, scale)
     r0 = minimax_radius(fs, f_band_true, scale)
+    ball, radius = poly.enclosing_ball()
     return Figures(
         norm_min=poly.min_norm() / scale,
         norm_max=float(np.max(np.linalg.norm(poly.vertices, axis=1))) / scale,
         worst=poly.max_distance(F_true) / scale,
         centre=float(np.linalg.norm(poly.chebyshev_centre() - F_true)) / scale,
+        radius=radius / scale,
+        ball_centre=float(np.linalg.norm(ball - F_true)) / scale,
         zero_friction=zero_err,
         minimax=None if r0 is None else r0 / scale,
         inside=inside,
         converged=poly.converged,
+        lps=poly.lps,
     )
 
 
@@ -443,39 +522,51 @@ def _contains(fs: ForceSet, F: np.ndarray, scale: float) -> bool:
     return res.status == 0
 
 
-VARIANTS = ("all", "rest", "rest_known", "distal")
+VARIANTS = ("all", "stuck", "rest", "distal")
 
 
 def sample_sets(sample: PushSample, A, B) -> dict:
-    """variant -> (ForceSet, realised friction on the band's rows)."""
+    """variant -> (ForceSet, realised friction on the band's rows, the point estimate's
+    friction on the band's rows). Variants (module docstring): "all" every joint in the band;
+    "stuck" the band on the joints whose friction is not saturated, the saturated ones'
+    friction (+-c) known (an oracle of stick and slip); "rest" contract 2 (the band on
+    |qd| < v_s, -c sign(qd) on the others);
+    "distal" the feet's wrenches measured, every joint in the band. The point estimate is the
+    least-squares F with the band's friction at the centre of the band (0)."""
     nv = len(sample.tau_ext)
-    c = sample.coulomb
+    c, qd = sample.coulomb, sample.v[6:]
     f_pin = np.concatenate((np.zeros(6), sample.friction))
     r = sample.tau_ext + f_pin  # the observer's residual with exact data
     joint_rows = np.arange(6, nv)
-    rest = np.abs(sample.v[6:]) < V_S
-    out = {}
-    e_all = np.eye(nv)[:, joint_rows]
-    out["all"] = (ForceSet(A=A, B=B, E=e_all, r=r, lo=-c, hi=c), sample.friction)
-    model = np.where(rest, 0.0, -c * np.sign(sample.v[6:]))  # sliding: -c sign(qd)
-    r_rest = r - np.concatenate((np.zeros(6), model))
-    e_rest = np.eye(nv)[:, joint_rows[rest]]
-    out["rest"] = (
-        ForceSet(A=A, B=B, E=e_rest, r=r_rest, lo=-c[rest], hi=c[rest]),
-        sample.friction[rest],
-    )
-    sliding = np.concatenate((np.zeros(6), np.where(rest, 0.0, sample.friction)))
-    out["rest_known"] = (
-        ForceSet(A=A, B=B, E=e_rest, r=r - sliding, lo=-c[rest], hi=c[rest]),
-        sample.friction[rest],
-    )
+
+    def band(rows_mask, known_friction, B_=B, r_=r):
+        """The set with the band on ``rows_mask``'s joints, the others' friction taken as
+        ``known_friction`` (nj,) and removed from the data."""
+        known = np.concatenate((np.zeros(6), np.where(rows_mask, 0.0, known_friction)))
+        E = np.eye(nv)[:, joint_rows[rows_mask]]
+        fs = ForceSet(A=A, B=B_, E=E, r=r_ - known, lo=-c[rows_mask], hi=c[rows_mask])
+        return fs, sample.friction[rows_mask]
+
+    every = np.ones(len(c), dtype=bool)
+    rest = np.abs(qd) < V_S
+    out = {
+        "all": band(every, sample.friction),
+        "stuck": band(sample.stuck, sample.friction),
+        "rest": band(rest, -c * np.sign(qd)),
+    }
     w_true = np.linalg.lstsq(B, sample.tau_ext - A @ sample.force_world, rcond=None)[0]
-    no_feet = np.zeros((nv, 0))
-    out["distal"] = (
-        ForceSet(A=A, B=no_feet, E=e_all, r=r - B @ w_true, lo=-c, hi=c),
-        sample.friction,
-    )
+    out["distal"] = band(every, sample.friction, B_=np.zeros((nv, 0)), r_=r - B @ w_true)
     return out
+
+
+def model_estimate_error(sample: PushSample, A, B, v_s: float = V_S) -> float:
+    """Relative error of the least-squares F when every joint's friction is taken as the
+    estimator's smooth model -c tanh(qd / v_s) (``estimator.friction``; the true c, exact
+    velocities), on exact data: what the friction model alone costs."""
+    model = np.concatenate((np.zeros(6), -sample.coulomb * np.tanh(sample.v[6:] / v_s)))
+    r = sample.tau_ext + np.concatenate((np.zeros(6), sample.friction)) - model
+    x = np.linalg.lstsq(np.hstack((A, B)), r, rcond=None)[0]
+    return float(np.linalg.norm(x[:3] - sample.force_world) / np.linalg.norm(sample.force_world))
 
 
 def main(argv=None) -> int:
@@ -500,16 +591,29 @@ def main(argv=None) -> int:
             check = np.linalg.lstsq(B, s.tau_ext - A @ s.force_world, rcond=None)
             resid = float(np.linalg.norm(B @ check[0] - (s.tau_ext - A @ s.force_world)))
             leg = np.array([_on_leg(n) for n in model.joint_names])
-            saturated = np.abs(s.friction) > 0.99 * s.coulomb
+            saturated = ~s.stuck
+            qd = s.v[6:]
+            rest = np.abs(qd) < V_S
+            sliding = ~rest
             row = {
                 "push": i,
                 "link": push[0],
                 "t": s.t,
                 "force_n": float(np.linalg.norm(s.force_world)),
                 "truth_residual": resid,
-                "rest_joints": int(np.sum(np.abs(s.v[6:]) < V_S)),
-                "leg_saturated": float(np.mean(saturated[leg])),
-                "other_saturated": float(np.mean(saturated[~leg])),
+                "rest_joints": int(np.sum(rest)),
+                "stuck_joints": int(np.sum(s.stuck)),
+                "leg_stuck": int(np.sum(s.stuck[leg])),
+                "leg_rest": int(np.sum(rest[leg])),
+                "rest_agrees_stuck": float(np.mean(rest == s.stuck)),
+                # sliding by velocity, yet MuJoCo's friction not at -c sign(qd)
+                "sliding_off_model": int(
+                    np.sum(sliding & (np.abs(s.friction + s.coulomb * np.sign(qd)) > 0.01))
+                ),
+                "sliding_aiding_motion": int(np.sum(sliding & (s.friction * qd > 0))),
+                "joints": len(qd),
+                "saturated_fraction": float(np.mean(saturated)),
+                "model_error": model_estimate_error(s, A, B),
             }
             for name, (fs, f_band) in sample_sets(s, A, B).items():
                 fig = analyse(fs, f_band, np.zeros(fs.E.shape[1]), s.force_world)
@@ -550,27 +654,65 @@ def _median(rows, variant, key):
 
 
 def table(robot: str, rows, pushes) -> str:
-    """The per-push medians over the samples (markdown)."""
+    """The per-push medians over the samples and the pooled medians (markdown)."""
+    legs = {"leg_left_3_link", "leg_right_4_link"}
     lines = [
         f"## {robot}: push force consistent with exact data, static friction band "
         f"(medians over {len(rows) // max(1, len({r['push'] for r in rows}))} ticks)",
         "",
-        "| push | |F| [N] | variant | |F| range / |F_true| | worst error | minimax R0 | "
-        "Chebyshev centre error | f = 0 error | F_true inside |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| push | ‖F‖ [N] | variant | ‖F‖ / ‖F_true‖ | worst | radius | ball centre | "
+        "Chebyshev centre | f = 0 | minimax R0 | F_true in S |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    keys = ("worst", "radius", "ball_centre", "centre", "zero_friction", "minimax")
     for i in sorted({r["push"] for r in rows}):
         sub = [r for r in rows if r["push"] == i]
         for v in VARIANTS:
             lo, hi = _median(sub, v, "norm_min"), _median(sub, v, "norm_max")
             rng = "-" if lo is None else f"{lo:.3f} - {hi:.3f}"
             inside = sum(bool(r[v]["inside"]) for r in sub)
+            cells = " | ".join(_pct(_median(sub, v, k)) for k in keys)
             lines.append(
-                f"| {i} {pushes[i][0]} | {sub[0]['force_n']:.0f} | {v} | {rng} | "
-                f"{_pct(_median(sub, v, 'worst'))} | {_pct(_median(sub, v, 'minimax'))} | "
-                f"{_pct(_median(sub, v, 'centre'))} | {_pct(_median(sub, v, 'zero_friction'))} "
+                f"| {i} {pushes[i][0]} | {sub[0]['force_n']:.0f} | {v} | {rng} | {cells} "
                 f"| {inside}/{len(sub)} |"
             )
+    lines += [
+        "",
+        "Pooled medians over every tick (the targets are pooled medians):",
+        "",
+        "| pushes | variant | worst | radius | ball centre | Chebyshev centre | f = 0 | "
+        "minimax R0 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    groups = [("all", rows)]
+    if any(r["link"] in legs for r in rows):
+        groups.append(("without thigh and shin", [r for r in rows if r["link"] not in legs]))
+    for label, sub in groups:
+        for v in VARIANTS:
+            cells = " | ".join(_pct(_median(sub, v, k)) for k in keys)
+            lines.append(f"| {label} | {v} | {cells} |")
+    lines += [
+        "",
+        "Joints at rest and stuck (medians over the ticks; of "
+        f"{rows[0]['joints']} joints, 12 on the legs):",
+        "",
+        "| push | at rest (abs(qd) < v_s) | legs at rest | stuck (abs(f) < c) | legs stuck | "
+        "rest = stuck | sliding, friction off -c sign(qd) | sliding, friction along qd | "
+        "smooth-model estimate error |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for i in sorted({r["push"] for r in rows}):
+        sub = [r for r in rows if r["push"] == i]
+
+        def med(key, sub=sub):
+            return float(np.median([r[key] for r in sub]))
+
+        lines.append(
+            f"| {i} {pushes[i][0]} | {med('rest_joints'):.0f} | {med('leg_rest'):.0f} | "
+            f"{med('stuck_joints'):.0f} | {med('leg_stuck'):.0f} | "
+            f"{100 * med('rest_agrees_stuck'):.0f} % | {med('sliding_off_model'):.0f} | "
+            f"{med('sliding_aiding_motion'):.0f} | {_pct(med('model_error'))} |"
+        )
     return "\n".join(lines)
 
 
