@@ -49,6 +49,7 @@ import json
 import math
 import sys
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import linprog, minimize
@@ -62,10 +63,11 @@ MAX_LPS = 2000  # support programs per set before the hull refinement gives up (
 # ---------------------------------------------------------------------------------- the set
 @dataclass(frozen=True, kw_only=True)
 class ForceSet:
-    """The data's equations r = A F + B W + E f with f in [lo, hi] (F (3,), W free).
+    """The data's equations r = A F + B W + E f with f in [lo, hi] (F (p,), W free).
 
     Attributes:
-        A: (n, 3) push rows, J_push^T [m or 1].
+        A: (n, p) push rows, J_push^T [m or 1]: p = 3 for a force at a known point, 6 for a
+            wrench (force, moment about the point) on the link.
         B: (n, k) known-contact rows, J_feet^T (k may be 0).
         E: (n, m) band rows: columns of the identity at the band's joints.
         r: (n,) the data [N, N m].
@@ -80,13 +82,13 @@ class ForceSet:
     hi: np.ndarray
 
     def support(self, u: np.ndarray):
-        """max u^T F over the set: (value, F (3,), W (k,), f (m,)); None if unbounded;
+        """max u^T F over the set: (value, F (p,), W (k,), f (m,)); None if unbounded;
         raises ``Infeasible`` when no F reproduces the data."""
-        k, m = self.B.shape[1], self.E.shape[1]
-        cost = np.concatenate((-np.asarray(u, dtype=float), np.zeros(k + m)))
-        a_eq = np.hstack((self.A, self.B, self.E))
-        bounds = [(None, None)] * (3 + k) + list(zip(self.lo, self.hi, strict=True))
-        res = linprog(cost, A_eq=a_eq, b_eq=self.r, bounds=bounds, method="highs")
+        p, k = self.A.shape[1], self.B.shape[1]
+        cost = np.concatenate((-np.asarray(u, dtype=float), np.zeros(k + self.E.shape[1])))
+        a_eq, b_eq = self.equations
+        bounds = [(None, None)] * (p + k) + list(zip(self.lo, self.hi, strict=True))
+        res = linprog(cost, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
         if res.status == 3:
             return None
         if res.status == 2:
@@ -94,14 +96,31 @@ class ForceSet:
         if res.status != 0:
             raise RuntimeError(f"linprog failed: {res.message}")
         x = res.x
-        return float(-res.fun), x[:3], x[3 : 3 + k], x[3 + k :]
+        return float(-res.fun), x[:p], x[p : p + k], x[p + k :]
+
+    @cached_property
+    def equations(self) -> tuple[np.ndarray, np.ndarray]:
+        """The equations [A B E] x = r as independent, orthonormal rows (U^T [A B E],
+        U^T r with U spanning the range of [A B E]); the rows of a rank-deficient system
+        confuse the LP solver's presolve (it reported exact, consistent data infeasible).
+        Raises ``Infeasible`` if r is outside that range by more than 1e-9 of its norm."""
+        return _independent_rows(np.hstack((self.A, self.B, self.E)), self.r)
 
     def least_squares(self, f: np.ndarray | None = None) -> np.ndarray:
         """F of the least-squares solution of A F + B W = r - E f (f default 0): the estimate
         of an estimator that takes the band's friction as f."""
         rhs = self.r - (0.0 if f is None else self.E @ f)
         x = np.linalg.lstsq(np.hstack((self.A, self.B)), rhs, rcond=None)[0]
-        return x[:3]
+        return x[: self.A.shape[1]]
+
+
+def _independent_rows(M: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    U, sv, _ = np.linalg.svd(M, full_matrices=False)
+    U = U[:, sv > 1e-10 * sv[0]]
+    outside = r - U @ (U.T @ r)
+    if np.linalg.norm(outside) > 1e-9 * max(1.0, float(np.linalg.norm(r))):
+        raise Infeasible("the data are outside the range of the model's equations")
+    return U.T @ M, U.T @ r
 
 
 class Infeasible(ValueError):
@@ -310,6 +329,29 @@ def minimax_radius(fs: ForceSet, f_true_band: np.ndarray, scale: float) -> float
     return poly.max_distance(x0)
 
 
+def line_offset(fs6: ForceSet, F_true: np.ndarray, directions: int = 16) -> float | None:
+    """How far from the true point the data may put the push's line of action [m].
+
+    ``fs6`` is the set of link wrenches (F, m), m the moment about the true point; a pure
+    force through a point p has m = (p - p_true) x F, so its line of action passes at
+    |m_perp| / |F| from p_true. Returns max u^T m over ``directions`` unit u perpendicular to
+    F_true (a polygon inside the circle: within cos(pi / directions) of the maximum of
+    |m_perp|) divided by |F_true|; None if the moment is not determined (unbounded).
+    """
+    f_hat = F_true / np.linalg.norm(F_true)
+    e1 = np.cross(f_hat, [1.0, 0.0, 0.0] if abs(f_hat[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(f_hat, e1)
+    best = 0.0
+    for theta in 2 * np.pi * np.arange(directions) / directions:
+        u = np.r_[0.0, 0.0, 0.0, np.cos(theta) * e1 + np.sin(theta) * e2]
+        out = fs6.support(u)
+        if out is None:
+            return None
+        best = max(best, out[0])
+    return best / float(np.linalg.norm(F_true))
+
+
 # ------------------------------------------------------------------------------ the pushes
 @dataclass(frozen=True, kw_only=True)
 class PushSample:
@@ -417,9 +459,10 @@ def run_push(robot: str, push, samples: int) -> list[PushSample]:
     return out
 
 
-def jacobians(robot_model, sample: PushSample, feet) -> tuple[np.ndarray, np.ndarray]:
-    """(A (nv, 3), B (nv, 6 len(feet))): the push point's and the feet's generalized-force
-    maps, J_point^T and J_foot^T (feet wrenches about the world origin, world axes)."""
+def jacobians(robot_model, sample: PushSample, feet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A (nv, 3), B (nv, 6 len(feet)), A6 (nv, 6)): the push point's and the feet's
+    generalized-force maps, J_point^T and J_foot^T (feet wrenches about the world origin,
+    world axes), and the pushed link's for a wrench (force, moment about the push point)."""
     import pinocchio as pin
 
     model = robot_model.model
@@ -435,7 +478,7 @@ def jacobians(robot_model, sample: PushSample, feet) -> tuple[np.ndarray, np.nda
     skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
     j_point = j[:3] - skew @ j[3:]  # velocity of the point: v_O + w x p
     b = np.vstack([spatial(f) for f in feet]).T
-    return j_point.T, b
+    return j_point.T, b, np.hstack((j_point.T, j[3:].T))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -512,10 +555,14 @@ def _contains(fs: ForceSet, F: np.ndarray, scale: float) -> bool:
     with this F."""
     k, m = fs.B.shape[1], fs.E.shape[1]
     slack = 1e-9 * scale
+    try:
+        a_eq, b_eq = _independent_rows(np.hstack((fs.B, fs.E)), fs.r - fs.A @ F)
+    except Infeasible:
+        return False
     res = linprog(
         np.zeros(k + m),
-        A_eq=np.hstack((fs.B, fs.E)),
-        b_eq=fs.r - fs.A @ F,
+        A_eq=a_eq,
+        b_eq=b_eq,
         bounds=[(None, None)] * k + list(zip(fs.lo - slack, fs.hi + slack, strict=True)),
         method="highs",
     )
@@ -569,13 +616,38 @@ def model_estimate_error(sample: PushSample, A, B, v_s: float = V_S) -> float:
     return float(np.linalg.norm(x[:3] - sample.force_world) / np.linalg.norm(sample.force_world))
 
 
+def offsets(fs: ForceSet, A6: np.ndarray, f_band_true: np.ndarray, F_true) -> dict:
+    """The line-of-action offsets [m] with the push point unknown on the link: on the
+    realised data ("offset_worst") and on the centred band ("offset_minimax", the worst over
+    the band that no estimator can rule out); None where the data do not fit the model, inf
+    where the moment is not determined."""
+    half = 0.5 * (fs.hi - fs.lo)
+    realised = ForceSet(A=A6, B=fs.B, E=fs.E, r=fs.r, lo=fs.lo, hi=fs.hi)
+    centred = ForceSet(A=A6, B=fs.B, E=fs.E, r=fs.r - fs.E @ f_band_true, lo=-half, hi=half)
+    out = {}
+    for key, fs6 in (("offset_worst", realised), ("offset_minimax", centred)):
+        try:
+            d = line_offset(fs6, F_true)
+        except Infeasible:
+            d = None
+            out[key] = None
+            continue
+        out[key] = math.inf if d is None else d
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robot", required=True, choices=("talos", "g1"))
     ap.add_argument("--samples", type=int, default=5, help="ticks per push (default 5)")
     ap.add_argument("--pushes", type=str, default="", help="comma-separated push indices")
     ap.add_argument("--json", type=str, default="", help="write the per-sample figures here")
+    ap.add_argument("--load", type=str, default="", help="print the table of a --json file")
     args = ap.parse_args(argv)
+    if args.load:
+        with open(args.load) as fh:
+            print(table(args.robot, json.load(fh), section7_pushes(args.robot)))
+        return 0
     from estimator import load_robot
     from scenes.evaluation import sensors
 
@@ -587,7 +659,7 @@ def main(argv=None) -> int:
     for i in chosen:
         push = pushes[i]
         for s in run_push(args.robot, push, args.samples):
-            A, B = jacobians(model, s, feet)
+            A, B, A6 = jacobians(model, s, feet)
             check = np.linalg.lstsq(B, s.tau_ext - A @ s.force_world, rcond=None)
             resid = float(np.linalg.norm(B @ check[0] - (s.tau_ext - A @ s.force_world)))
             leg = np.array([_on_leg(n) for n in model.joint_names])
@@ -617,7 +689,7 @@ def main(argv=None) -> int:
             }
             for name, (fs, f_band) in sample_sets(s, A, B).items():
                 fig = analyse(fs, f_band, np.zeros(fs.E.shape[1]), s.force_world)
-                row[name] = fig.__dict__
+                row[name] = dict(fig.__dict__, **offsets(fs, A6, f_band, s.force_world))
             rows.append(row)
             print(_row_line(row), file=sys.stderr, flush=True)
     print(table(args.robot, rows, pushes))
@@ -636,7 +708,7 @@ def _row_line(row) -> str:
     return (
         f"push {row['push']} t={row['t']:.3f} truth resid {row['truth_residual']:.1e} "
         f"all: worst {_pct(a['worst'])} minimax {_pct(a['minimax'])} "
-        f"centre {_pct(a['centre'])} zero {_pct(a['zero_friction'])}"
+        f"ball centre {_pct(a['ball_centre'])} zero {_pct(a['zero_friction'])}"
     )
 
 
@@ -646,6 +718,14 @@ def _pct(x) -> str:
     if not math.isfinite(x):
         return "unbounded"
     return f"{100 * x:.1f} %"
+
+
+def _cm(x) -> str:
+    if x is None:
+        return "-"
+    if not math.isfinite(x):
+        return "unbounded"
+    return f"{100 * x:.1f}"
 
 
 def _median(rows, variant, key):
@@ -661,10 +741,10 @@ def table(robot: str, rows, pushes) -> str:
         f"(medians over {len(rows) // max(1, len({r['push'] for r in rows}))} ticks)",
         "",
         "| push | ‖F‖ [N] | variant | ‖F‖ / ‖F_true‖ | worst | radius | ball centre | "
-        "Chebyshev centre | f = 0 | minimax R0 | F_true in S |",
+        "f = 0 | minimax R0 | F_true in S | line offset worst / minimax [cm] |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    keys = ("worst", "radius", "ball_centre", "centre", "zero_friction", "minimax")
+    keys = ("worst", "radius", "ball_centre", "zero_friction", "minimax")
     for i in sorted({r["push"] for r in rows}):
         sub = [r for r in rows if r["push"] == i]
         for v in VARIANTS:
@@ -672,17 +752,17 @@ def table(robot: str, rows, pushes) -> str:
             rng = "-" if lo is None else f"{lo:.3f} - {hi:.3f}"
             inside = sum(bool(r[v]["inside"]) for r in sub)
             cells = " | ".join(_pct(_median(sub, v, k)) for k in keys)
+            off = " / ".join(_cm(_median(sub, v, k)) for k in ("offset_worst", "offset_minimax"))
             lines.append(
                 f"| {i} {pushes[i][0]} | {sub[0]['force_n']:.0f} | {v} | {rng} | {cells} "
-                f"| {inside}/{len(sub)} |"
+                f"| {inside}/{len(sub)} | {off} |"
             )
     lines += [
         "",
         "Pooled medians over every tick (the targets are pooled medians):",
         "",
-        "| pushes | variant | worst | radius | ball centre | Chebyshev centre | f = 0 | "
-        "minimax R0 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| pushes | variant | worst | radius | ball centre | f = 0 | minimax R0 |",
+        "|---|---|---|---|---|---|---|",
     ]
     groups = [("all", rows)]
     if any(r["link"] in legs for r in rows):

@@ -146,3 +146,28 @@ def test_minimax_radius_is_the_worst_error_of_the_centred_band_and_bounds_the_di
         assert diam <= 2 * r0 + 1e-9
         fig = fb.analyse(fs, g, np.zeros(10), F)
         assert fig.inside and fig.worst <= 2 * fig.minimax + 1e-9
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_flat_sets_are_the_images_of_the_box_vertices(m):
+    # a square system with one or two band rows: the set is F0 - G f over the box, a segment
+    # or a parallelogram, whose vertices are the images of the box's vertices
+    rng = np.random.default_rng(5 + m)
+    A, B, E, F, W, f = _system(rng, n=9, k=6, m=m, c=0.5)
+    r = A @ F + B @ W + E @ f
+    fs = fb.ForceSet(A=A, B=B, E=E, r=r, lo=np.full(m, -0.5), hi=np.full(m, 0.5))
+    M_inv = np.linalg.inv(np.hstack((A, B)))
+    F0, G = (M_inv @ r)[:3], (M_inv @ E)[:3]
+    corners = np.array([F0 - G @ (0.5 * np.array(s)) for s in itertools.product((-1, 1), repeat=m)])
+    poly = fb.polytope(fs, scale=np.linalg.norm(F))
+    assert poly.dim == m and poly.converged
+    assert len(poly.vertices) == len(corners)
+    for c in corners:
+        assert np.min(np.linalg.norm(poly.vertices - c, axis=1)) < 1e-6
+    centre, radius = poly.enclosing_ball()
+    assert np.allclose(centre, F0, atol=1e-5)  # the box is symmetric about f = 0
+    assert radius == pytest.approx(np.max(np.linalg.norm(corners - F0, axis=1)), rel=1e-6)
+    # the largest inscribed ball's centre (not unique in a long parallelogram) is inside
+    y = (poly.chebyshev_centre() - poly.origin) @ poly.basis
+    normals, offsets = fb._hull_equations((poly.vertices - poly.origin) @ poly.basis)
+    assert np.all(normals @ y + offsets < 1e-9)
