@@ -312,16 +312,17 @@ def polytope(fs: ForceSet, scale: float) -> Polytope | None:
     return Polytope(vertices=vertices, origin=origin, basis=basis, converged=converged, lps=lps)
 
 
-def minimax_radius(fs: ForceSet, f_true_band: np.ndarray, scale: float) -> float | None:
+def minimax_radius(fs: ForceSet, r_clean: np.ndarray, scale: float) -> float | None:
     """R0: max ||dF|| over the changes of F the data cannot see (the symmetric set D).
 
-    D = S(r0) - F_true for the data r0 = A F_true + B W_true (the realised friction taken out),
-    with the band [-c, c] symmetric. Any estimator errs by at least R0 for one of two friction
-    vectors in the band that give the same data; an estimate inside S(r) errs by at most 2 R0.
-    ``f_true_band`` is the realised friction on the band's rows, removed from ``fs.r``.
+    D = S - F_true for the data ``r_clean`` = A F_true + B W_true (no friction: the band's
+    friction at the band's centre) with the band's half-widths h = (hi - lo) / 2 around it.
+    The frictions mid + g and mid - g (|g| <= h) are both in the band and give the same data
+    when A dF + B dW = 2 g: any estimator errs by at least R0 for one of them; an estimate
+    inside S(r) errs by at most 2 R0 (the sections of a centrally symmetric body).
     """
     half = 0.5 * (fs.hi - fs.lo)
-    centred = ForceSet(A=fs.A, B=fs.B, E=fs.E, r=fs.r - fs.E @ f_true_band, lo=-half, hi=half)
+    centred = ForceSet(A=fs.A, B=fs.B, E=fs.E, r=r_clean, lo=-half, hi=half)
     poly = polytope(centred, scale)
     if poly is None:
         return None
@@ -491,19 +492,20 @@ class Figures:
     centre: float | None  # Chebyshev centre's error
     radius: float | None  # the smallest ball holding S(r)
     ball_centre: float | None  # that ball's centre's error
-    zero_friction: float | None
+    mid_friction: float | None
     minimax: float | None
     inside: bool | None  # F_true in S(r) (False possible in "rest")
     converged: bool
     lps: int = 0  # support programs of the hull refinement
 
 
-def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -> Figures:
-    """The figures of one set: ``f_band_true`` the realised friction on the band's rows,
-    ``f_zero`` what the 'friction = 0' estimator assumes there (zeros)."""
+def analyse(fs: ForceSet, r_clean: np.ndarray, f_zero: np.ndarray, F_true) -> Figures:
+    """The figures of one set: ``r_clean`` its data without friction (``minimax_radius``),
+    ``f_zero`` what the point estimate assumes on the band's rows (the band's middle: 0 for a
+    symmetric band), its error is ``mid_friction``."""
     scale = float(np.linalg.norm(F_true))
     ls = fs.least_squares(f_zero)
-    zero_err = float(np.linalg.norm(ls - F_true)) / scale
+    mid_err = float(np.linalg.norm(ls - F_true)) / scale
     try:
         poly = polytope(fs, scale)
     except Infeasible:
@@ -514,7 +516,7 @@ def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -
             centre=None,
             radius=None,
             ball_centre=None,
-            zero_friction=zero_err,
+            mid_friction=mid_err,
             minimax=None,
             inside=False,
             converged=True,
@@ -527,13 +529,13 @@ def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -
             centre=None,
             radius=math.inf,
             ball_centre=None,
-            zero_friction=zero_err,
+            mid_friction=mid_err,
             minimax=math.inf,
             inside=True,
             converged=True,
         )
     inside = _contains(fs, F_true, scale)
-    r0 = minimax_radius(fs, f_band_true, scale)
+    r0 = minimax_radius(fs, r_clean, scale)
     ball, radius = poly.enclosing_ball()
     return Figures(
         norm_min=poly.min_norm() / scale,
@@ -542,7 +544,7 @@ def analyse(fs: ForceSet, f_band_true: np.ndarray, f_zero: np.ndarray, F_true) -
         centre=float(np.linalg.norm(poly.chebyshev_centre() - F_true)) / scale,
         radius=radius / scale,
         ball_centre=float(np.linalg.norm(ball - F_true)) / scale,
-        zero_friction=zero_err,
+        mid_friction=mid_err,
         minimax=None if r0 is None else r0 / scale,
         inside=inside,
         converged=poly.converged,
@@ -569,30 +571,30 @@ def _contains(fs: ForceSet, F: np.ndarray, scale: float) -> bool:
     return res.status == 0
 
 
-VARIANTS = ("all", "stuck", "rest", "distal")
+VARIANTS = ("all", "stuck", "rest", "signed", "distal")
 
 
 def sample_sets(sample: PushSample, A, B) -> dict:
-    """variant -> (ForceSet, realised friction on the band's rows, the point estimate's
-    friction on the band's rows). Variants (module docstring): "all" every joint in the band;
-    "stuck" the band on the joints whose friction is not saturated, the saturated ones'
-    friction (+-c) known (an oracle of stick and slip); "rest" contract 2 (the band on
-    |qd| < v_s, -c sign(qd) on the others);
-    "distal" the feet's wrenches measured, every joint in the band. The point estimate is the
-    least-squares F with the band's friction at the centre of the band (0)."""
+    """variant -> (ForceSet, its data without friction). Variants (module docstring): "all"
+    every joint in the band; "stuck" the band on the joints whose friction is not saturated,
+    the saturated ones' friction (+-c) known (an oracle of stick and slip); "rest" contract 2
+    (the band on |qd| < v_s, -c sign(qd) on the others); "signed" the band on the joints at
+    rest and a one-sided band -sign(qd) [0, c] on the sliding ones; "distal" the feet's
+    wrenches measured, every joint in the band."""
     nv = len(sample.tau_ext)
     c, qd = sample.coulomb, sample.v[6:]
-    f_pin = np.concatenate((np.zeros(6), sample.friction))
-    r = sample.tau_ext + f_pin  # the observer's residual with exact data
+    r = sample.tau_ext + np.concatenate((np.zeros(6), sample.friction))  # exact residual
     joint_rows = np.arange(6, nv)
+    clean = sample.tau_ext  # A F + B W: the data without friction
 
-    def band(rows_mask, known_friction, B_=B, r_=r):
-        """The set with the band on ``rows_mask``'s joints, the others' friction taken as
-        ``known_friction`` (nj,) and removed from the data."""
-        known = np.concatenate((np.zeros(6), np.where(rows_mask, 0.0, known_friction)))
-        E = np.eye(nv)[:, joint_rows[rows_mask]]
-        fs = ForceSet(A=A, B=B_, E=E, r=r_ - known, lo=-c[rows_mask], hi=c[rows_mask])
-        return fs, sample.friction[rows_mask]
+    def band(mask, known_friction, lo=None, hi=None):
+        """The band on ``mask``'s joints, the others' friction taken as ``known_friction``
+        (nj,) and removed from the data."""
+        known = np.concatenate((np.zeros(6), np.where(mask, 0.0, known_friction)))
+        E = np.eye(nv)[:, joint_rows[mask]]
+        lo = -c[mask] if lo is None else lo
+        hi = c[mask] if hi is None else hi
+        return ForceSet(A=A, B=B, E=E, r=r - known, lo=lo, hi=hi), clean
 
     every = np.ones(len(c), dtype=bool)
     rest = np.abs(qd) < V_S
@@ -600,9 +602,20 @@ def sample_sets(sample: PushSample, A, B) -> dict:
         "all": band(every, sample.friction),
         "stuck": band(sample.stuck, sample.friction),
         "rest": band(rest, -c * np.sign(qd)),
+        # one-sided: a sliding joint's friction opposes its motion, magnitude up to c
+        "signed": band(
+            every,
+            sample.friction,
+            lo=np.where(rest | (qd > 0), -c, 0.0),
+            hi=np.where(rest | (qd < 0), c, 0.0),
+        ),
     }
     w_true = np.linalg.lstsq(B, sample.tau_ext - A @ sample.force_world, rcond=None)[0]
-    out["distal"] = band(every, sample.friction, B_=np.zeros((nv, 0)), r_=r - B @ w_true)
+    feet = B @ w_true
+    out["distal"] = (
+        ForceSet(A=A, B=np.zeros((nv, 0)), E=np.eye(nv)[:, joint_rows], r=r - feet, lo=-c, hi=c),
+        clean - feet,
+    )
     return out
 
 
@@ -616,14 +629,14 @@ def model_estimate_error(sample: PushSample, A, B, v_s: float = V_S) -> float:
     return float(np.linalg.norm(x[:3] - sample.force_world) / np.linalg.norm(sample.force_world))
 
 
-def offsets(fs: ForceSet, A6: np.ndarray, f_band_true: np.ndarray, F_true) -> dict:
+def offsets(fs: ForceSet, A6: np.ndarray, r_clean: np.ndarray, F_true) -> dict:
     """The line-of-action offsets [m] with the push point unknown on the link: on the
     realised data ("offset_worst") and on the centred band ("offset_minimax", the worst over
     the band that no estimator can rule out); None where the data do not fit the model, inf
     where the moment is not determined."""
     half = 0.5 * (fs.hi - fs.lo)
     realised = ForceSet(A=A6, B=fs.B, E=fs.E, r=fs.r, lo=fs.lo, hi=fs.hi)
-    centred = ForceSet(A=A6, B=fs.B, E=fs.E, r=fs.r - fs.E @ f_band_true, lo=-half, hi=half)
+    centred = ForceSet(A=A6, B=fs.B, E=fs.E, r=r_clean, lo=-half, hi=half)
     out = {}
     for key, fs6 in (("offset_worst", realised), ("offset_minimax", centred)):
         try:
@@ -636,6 +649,93 @@ def offsets(fs: ForceSet, A6: np.ndarray, f_band_true: np.ndarray, F_true) -> di
     return out
 
 
+def estimator_runs(robot: str, chosen) -> list[dict]:
+    """The shipped estimator (jt path, section 7's 'after' settings) with the TRUE friction as
+    its calibration, on each chosen push: once on exact data (the simulation's friction only,
+    no noise, no offsets) and once with section 7's realistic noise (no offsets). Per push and
+    condition: the scorer's median force and position errors. Shows how much of the error is
+    the data's limit (the tables above) and how much the estimator's."""
+    from dataclasses import replace
+
+    from estimator import load_robot
+    from estimator.friction import Calibration
+    from scenes.bridge import NoiseConfig
+    from scenes.evaluation import sensors
+    from scenes.evaluation.dynamic import PushSpec, RunSpec, run
+
+    names = load_robot(robot, sensors="none").joint_names
+    friction = sensors.sim_friction().per_joint(names)
+    truth = Calibration(
+        joint_names=names,
+        coulomb=[friction[n][0] for n in names],
+        viscous=[friction[n][1] for n in names],
+        joint_offset=np.zeros(len(names)),
+        robot=robot,
+    )
+    feet = sensors.TALOS_FEET if robot == "talos" else sensors.G1_FEET
+    common = {**sensors.NOISY_SENSORS, "known_contacts": feet, "method": "jt"}
+    variants = (("true_calibration", {**common, "calibration": truth, **sensors.AFTER_ISOLATION}),)
+    out = []
+    pushes = section7_pushes(robot)
+    for i in chosen:
+        link, direction, magnitude, seed = pushes[i]
+        for condition, noise in (
+            ("exact", NoiseConfig()),
+            ("noise", NoiseConfig.realistic(seed=seed)),
+        ):
+            spec = RunSpec(
+                robot=robot,
+                layout="paper" if robot == "talos" else "none",
+                seed=seed,
+                duration=WARM + ON + 0.2,
+                pushes=(
+                    PushSpec(
+                        link=link, direction=direction, magnitude=magnitude, start=WARM, duration=ON
+                    ),
+                ),
+                variants=variants,
+                warmup=WARM,
+                sim_noise=replace(noise, seed=seed),
+                sim_friction=sensors.sim_friction(),
+            )
+            ev = run(spec)["variants"]["true_calibration"]["events"][0]
+            out.append(
+                {
+                    "push": i,
+                    "link": link,
+                    "condition": condition,
+                    "force_error": ev["force_error_median"],
+                    "position_error_m": ev["position_error_median_m"],
+                    "wrong_link": ev["wrong_link_rate"],
+                }
+            )
+            print(out[-1], file=sys.stderr, flush=True)
+    return out
+
+
+def estimator_table(robot: str, runs) -> str:
+    lines = [
+        f"## {robot}: the estimator (jt, 'after', the true friction as calibration)",
+        "",
+        "| push | exact data: force / position / wrong link | realistic noise: force / position "
+        "/ wrong link |",
+        "|---|---|---|",
+    ]
+    for i in sorted({r["push"] for r in runs}):
+        cells = []
+        for cond in ("exact", "noise"):
+            (r,) = [x for x in runs if x["push"] == i and x["condition"] == cond]
+            pos = "-" if r["position_error_m"] is None else f"{100 * r['position_error_m']:.1f} cm"
+            wrong = "-" if r["wrong_link"] is None else f"{100 * r['wrong_link']:.0f} %"
+            cells.append(f"{_pct(r['force_error'])} / {pos} / {wrong}")
+        lines.append(f"| {i} {_link(runs, i)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _link(runs, i) -> str:
+    return next(r["link"] for r in runs if r["push"] == i)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robot", required=True, choices=("talos", "g1"))
@@ -643,10 +743,19 @@ def main(argv=None) -> int:
     ap.add_argument("--pushes", type=str, default="", help="comma-separated push indices")
     ap.add_argument("--json", type=str, default="", help="write the per-sample figures here")
     ap.add_argument("--load", type=str, default="", help="print the table of a --json file")
+    ap.add_argument(
+        "--estimator",
+        action="store_true",
+        help="also run the shipped estimator with the true friction (exact data, noise)",
+    )
     args = ap.parse_args(argv)
     if args.load:
         with open(args.load) as fh:
-            print(table(args.robot, json.load(fh), section7_pushes(args.robot)))
+            saved = json.load(fh)
+        print(table(args.robot, saved["samples"], section7_pushes(args.robot)))
+        if saved["estimator"]:
+            print()
+            print(estimator_table(args.robot, saved["estimator"]))
         return 0
     from estimator import load_robot
     from scenes.evaluation import sensors
@@ -687,15 +796,20 @@ def main(argv=None) -> int:
                 "saturated_fraction": float(np.mean(saturated)),
                 "model_error": model_estimate_error(s, A, B),
             }
-            for name, (fs, f_band) in sample_sets(s, A, B).items():
-                fig = analyse(fs, f_band, np.zeros(fs.E.shape[1]), s.force_world)
-                row[name] = dict(fig.__dict__, **offsets(fs, A6, f_band, s.force_world))
+            for name, (fs, r_clean) in sample_sets(s, A, B).items():
+                fig = analyse(fs, r_clean, 0.5 * (fs.lo + fs.hi), s.force_world)
+                row[name] = dict(fig.__dict__, **offsets(fs, A6, r_clean, s.force_world))
             rows.append(row)
             print(_row_line(row), file=sys.stderr, flush=True)
     print(table(args.robot, rows, pushes))
+    runs = []
+    if args.estimator:
+        runs = estimator_runs(args.robot, chosen)
+        print()
+        print(estimator_table(args.robot, runs))
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1, default=float)
+            json.dump({"samples": rows, "estimator": runs}, fh, indent=1, default=float)
     return 0
 
 
@@ -708,7 +822,7 @@ def _row_line(row) -> str:
     return (
         f"push {row['push']} t={row['t']:.3f} truth resid {row['truth_residual']:.1e} "
         f"all: worst {_pct(a['worst'])} minimax {_pct(a['minimax'])} "
-        f"ball centre {_pct(a['ball_centre'])} zero {_pct(a['zero_friction'])}"
+        f"ball centre {_pct(a['ball_centre'])} zero {_pct(a['mid_friction'])}"
     )
 
 
@@ -741,10 +855,10 @@ def table(robot: str, rows, pushes) -> str:
         f"(medians over {len(rows) // max(1, len({r['push'] for r in rows}))} ticks)",
         "",
         "| push | ‖F‖ [N] | variant | ‖F‖ / ‖F_true‖ | worst | radius | ball centre | "
-        "f = 0 | minimax R0 | F_true in S | line offset worst / minimax [cm] |",
+        "f = mid | minimax R0 | F_true in S | line offset worst / minimax [cm] |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    keys = ("worst", "radius", "ball_centre", "zero_friction", "minimax")
+    keys = ("worst", "radius", "ball_centre", "mid_friction", "minimax")
     for i in sorted({r["push"] for r in rows}):
         sub = [r for r in rows if r["push"] == i]
         for v in VARIANTS:
@@ -761,7 +875,7 @@ def table(robot: str, rows, pushes) -> str:
         "",
         "Pooled medians over every tick (the targets are pooled medians):",
         "",
-        "| pushes | variant | worst | radius | ball centre | f = 0 | minimax R0 |",
+        "| pushes | variant | worst | radius | ball centre | f = mid | minimax R0 |",
         "|---|---|---|---|---|---|---|",
     ]
     groups = [("all", rows)]

@@ -126,26 +126,36 @@ def test_sampled_frictions_in_the_band_never_leave_the_set_and_lps_match_the_hul
         assert samples[:, axis].min() >= -fs.support(-e)[0] - 1e-9
 
 
-def test_minimax_radius_is_the_worst_error_of_the_centred_band_and_bounds_the_diameter():
+def test_minimax_radius_is_attained_by_two_frictions_the_data_cannot_tell_apart():
     rng = np.random.default_rng(4)
-    A, B, E, F, W, f = _system(rng, n=16, k=8, m=10, c=0.5)
+    A, B, E, F, W, _ = _system(rng, n=16, k=8, m=10, c=0.5)
     lo, hi = np.full(10, -0.5), np.full(10, 0.5)
-    centred = fb.ForceSet(A=A, B=B, E=E, r=A @ F + B @ W, lo=lo, hi=hi)
+    clean = A @ F + B @ W
+    centred = fb.ForceSet(A=A, B=B, E=E, r=clean, lo=lo, hi=hi)
     scale = np.linalg.norm(F)
-    r0 = fb.minimax_radius(centred, np.zeros(10), scale)
-    assert r0 == pytest.approx(fb.polytope(centred, scale).max_distance(F), rel=1e-9)
-    # two frictions g and -g that the data cannot tell apart: forces 2 R0 apart
-    far = max(fb.polytope(centred, scale).vertices, key=lambda v: np.linalg.norm(v - F))
-    assert np.linalg.norm(far - F) == pytest.approx(r0, rel=1e-9)
+    r0 = fb.minimax_radius(centred, clean, scale)
+    poly = fb.polytope(centred, scale)
+    assert r0 == pytest.approx(poly.max_distance(F), rel=1e-9)
+    # the far point's friction f* and -f* are both in the band and give the same data for the
+    # pushes F + d and F - d, d = F* - F: whatever an estimator answers, one error is >= |d|
+    far = max(poly.vertices, key=lambda v: np.linalg.norm(v - F))
+    u = (far - F) / np.linalg.norm(far - F)
+    _, F_star, W_star, f_star = centred.support(u)
+    d, dW = F_star - F, W_star - W
+    assert np.all(np.abs(f_star) <= 0.5 + 1e-9)
+    data_a = A @ (F + d) + B @ (W + dW) + E @ f_star
+    data_b = A @ (F - d) + B @ (W - dW) - E @ f_star
+    assert np.allclose(data_a, data_b, atol=1e-8)
+    assert np.linalg.norm(d) >= r0 * (1 - 1e-6)
     for _ in range(5):  # any realised friction: its set's diameter is at most 2 R0
         g = rng.uniform(-0.5, 0.5, size=10)
-        fs = fb.ForceSet(A=A, B=B, E=E, r=A @ F + B @ W + E @ g, lo=lo, hi=hi)
-        assert fb.minimax_radius(fs, g, scale) == pytest.approx(r0, rel=1e-9)
+        fs = fb.ForceSet(A=A, B=B, E=E, r=clean + E @ g, lo=lo, hi=hi)
         v = fb.polytope(fs, scale).vertices
         diam = max(np.linalg.norm(a - b) for a in v for b in v)
         assert diam <= 2 * r0 + 1e-9
-        fig = fb.analyse(fs, g, np.zeros(10), F)
+        fig = fb.analyse(fs, clean, np.zeros(10), F)
         assert fig.inside and fig.worst <= 2 * fig.minimax + 1e-9
+        assert fig.radius <= fig.worst + 1e-9  # the ball about the truth holds the set
 
 
 @pytest.mark.parametrize("m", [1, 2])
