@@ -508,7 +508,8 @@ def analyse(fs: ForceSet, r_clean: np.ndarray, f_zero: np.ndarray, F_true) -> Fi
     mid_err = float(np.linalg.norm(ls - F_true)) / scale
     try:
         poly = polytope(fs, scale)
-    except Infeasible:
+    except Infeasible:  # the band's model is wrong here; R0 is what it would guarantee if right
+        r0 = minimax_radius(fs, r_clean, scale)
         return Figures(
             norm_min=None,
             norm_max=None,
@@ -517,7 +518,7 @@ def analyse(fs: ForceSet, r_clean: np.ndarray, f_zero: np.ndarray, F_true) -> Fi
             radius=None,
             ball_centre=None,
             mid_friction=mid_err,
-            minimax=None,
+            minimax=None if r0 is None else r0 / scale,
             inside=False,
             converged=True,
         )
