@@ -554,10 +554,10 @@ def analyse(fs: ForceSet, r_clean: np.ndarray, f_zero: np.ndarray, F_true) -> Fi
 
 
 def _contains(fs: ForceSet, F: np.ndarray, scale: float) -> bool:
-    """Whether some W and band friction (the band widened by 1e-9 |F|) reproduce the data
+    """Whether some W and band friction (the band widened by 1e-6 N m) reproduce the data
     with this F."""
     k, m = fs.B.shape[1], fs.E.shape[1]
-    slack = 1e-9 * scale
+    slack = max(1e-6, 1e-9 * scale)  # above the LP solver's feasibility tolerance
     try:
         a_eq, b_eq = _independent_rows(np.hstack((fs.B, fs.E)), fs.r - fs.A @ F)
     except Infeasible:

@@ -181,3 +181,97 @@ def test_flat_sets_are_the_images_of_the_box_vertices(m):
     y = (poly.chebyshev_centre() - poly.origin) @ poly.basis
     normals, offsets = fb._hull_equations((poly.vertices - poly.origin) @ poly.basis)
     assert np.all(normals @ y + offsets < 1e-9)
+
+
+class _SampleHumanoid:
+    """Pinocchio's sample humanoid (free flyer, two 6-joint legs) as the script's robot:
+    links are named by their joints."""
+
+    def __init__(self):
+        import pinocchio as pin
+
+        self.model = pin.buildSampleModelHumanoid(True)
+        self.joint_names = tuple(self.model.names[j] for j in range(2, self.model.njoints))
+
+    def link_joint_id(self, link: str) -> int:
+        return self.model.getJointId(link)
+
+
+FEET = ("rleg_wrist2_joint", "lleg_wrist2_joint")
+
+
+def _pushed_sample(robot, rng, link, coulomb):
+    """A tick of a push at a random point of ``link`` with random feet wrenches and a friction
+    in the band: tau_ext = J_p^T F + J_feet^T W (exact by construction)."""
+    import pinocchio as pin
+
+    nj = len(robot.joint_names)
+    q = pin.neutral(robot.model)
+    q[7:] = rng.uniform(-0.6, 0.6, size=nj)
+    sample = fb.PushSample(
+        t=0.0,
+        q=q,
+        v=np.r_[np.zeros(6), rng.uniform(-0.05, 0.05, size=nj)],
+        link=link,
+        point_world=rng.uniform(-0.3, 0.3, size=3),
+        force_world=np.array([40.0, -10.0, 5.0]),
+        tau_ext=np.zeros(robot.model.nv),
+        friction=np.zeros(nj),
+        coulomb=np.full(nj, coulomb),
+        stuck=np.ones(nj, dtype=bool),
+    )
+    A, B, A6 = fb.jacobians(robot, sample, FEET)
+    W = rng.standard_normal(12) * 20
+    friction = rng.uniform(-coulomb, coulomb, size=nj)
+    from dataclasses import replace
+
+    return replace(sample, tau_ext=A @ sample.force_world + B @ W, friction=friction), A, B, A6
+
+
+def test_jacobians_map_wrenches_like_rnea_with_external_forces():
+    # J^T of the script against Pinocchio's RNEA: tau(q, 0, 0) - tau(q, 0, 0, f_ext) = J^T f
+    import pinocchio as pin
+
+    robot = _SampleHumanoid()
+    rng = np.random.default_rng(7)
+    sample, A, B, A6 = _pushed_sample(robot, rng, "larm_elbow_joint", 0.5)
+    model, data = robot.model, robot.model.createData()
+    zero = np.zeros(model.nv)
+    free = pin.rnea(model, data, sample.q, zero, zero).copy()
+
+    def generalized(wrenches_world):  # joint id -> (6,) wrench about the world origin
+        fext = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            fext.append(pin.Force.Zero())
+        pin.forwardKinematics(model, data, sample.q)
+        for j, w in wrenches_world.items():
+            fext[j] = data.oMi[j].actInv(pin.Force(w))
+        return free - pin.rnea(model, data, sample.q, zero, zero, fext)
+
+    F, p, m = sample.force_world, sample.point_world, np.array([0.3, -0.2, 0.1])
+    j = robot.link_joint_id(sample.link)
+    assert np.allclose(A @ F, generalized({j: np.r_[F, np.cross(p, F)]}), atol=1e-9)
+    assert np.allclose(A6 @ np.r_[F, m], generalized({j: np.r_[F, np.cross(p, F) + m]}), atol=1e-9)
+    W = rng.standard_normal(12)
+    feet = {robot.link_joint_id(f): W[6 * i : 6 * i + 6] for i, f in enumerate(FEET)}
+    assert np.allclose(B @ W, generalized(feet), atol=1e-9)
+
+
+def test_humanoid_push_is_exact_without_friction_and_with_the_feet_measured():
+    robot = _SampleHumanoid()
+    rng = np.random.default_rng(8)
+    # no friction: every variant's set is the true force
+    sample, A, B, _ = _pushed_sample(robot, rng, "larm_elbow_joint", 0.0)
+    for name, (fs, clean) in fb.sample_sets(sample, A, B).items():
+        fig = fb.analyse(fs, clean, 0.5 * (fs.lo + fs.hi), sample.force_world)
+        assert fig.radius < 1e-6 and fig.worst < 1e-6 and fig.inside, name
+    # friction 0.5 N m in the band: the set grows on the jt path and holds the truth, but the
+    # six base rows (no friction) fix F once the feet's wrenches are known
+    sample, A, B, _ = _pushed_sample(robot, rng, "larm_elbow_joint", 0.5)
+    sets = fb.sample_sets(sample, A, B)
+    fs, clean = sets["all"]
+    fig = fb.analyse(fs, clean, np.zeros(fs.E.shape[1]), sample.force_world)
+    assert fig.inside and fig.minimax > 1e-3 and fig.radius <= fig.worst + 1e-9
+    fs, clean = sets["distal"]
+    fig = fb.analyse(fs, clean, np.zeros(fs.E.shape[1]), sample.force_world)
+    assert fig.inside and fig.worst < 1e-6 and fig.minimax < 1e-6
