@@ -1,6 +1,7 @@
 """What exact joint-torque data can say about a push's force when the joints stick.
 
-    python scripts/friction_bound.py --robot talos|g1 [--samples 5] [--json OUT]
+    python scripts/friction_bound.py --robot talos|g1 [--samples 8] [--pushes 0,2]
+        [--estimator] [--json OUT]          (or --load OUT: print the tables of a saved run)
 
 MuJoCo's ``frictionloss`` is dry friction: a joint at rest holds any friction torque f_i in
 [-c_i, c_i], and nothing in the data tells where in that band it sits. With the push's link and
@@ -19,14 +20,14 @@ the data: the set
 is a convex polytope (the projection onto F of a polytope in (F, W, f)). Its support function
 h(u) = max {u^T F : F in S(r)} is one linear program; the polytope itself (its vertices) comes
 from refining the convex hull of support points until no facet normal finds a point beyond its
-facet. From the vertices: the range of |F| / |F_true|, the worst relative error
-max ||F - F_true|| / |F_true| over S(r), and the error of the set's Chebyshev centre.
+facet (``polytope``). From the vertices, relative to |F_true|: the range of |F|, the worst
+error max ||F - F_true|| over S, the radius of the smallest ball holding S (no estimator can
+guarantee less on these data; the ball's centre guarantees it) and the centre's error.
 
-Two facts make the numbers a statement about every estimator (module ``minimax_radius``): with
-the band symmetric, D = {J-consistent changes of F made by a friction change g in [-c, c]} is a
-centrally symmetric set; the data cannot tell f_true = g from f_true = -g (2 g is absorbed), so
-for any estimator one of the two has an error of at least R0 = max ||dF|| over D (the "minimax
-radius"); and any estimate inside S(r) errs by at most diam S(r) <= 2 R0.
+Over the whole band (``minimax_radius``): for data without friction and the band's
+half-widths, D = S - F_true is centrally symmetric; friction mid + g and mid - g give the same
+data for the pushes F_true + d and F_true - d, so every estimator errs by at least
+R0 = max ||d|| over D for one of them; any realised S has a diameter of at most 2 R0.
 
 The pushes are section 7's (``scenes.evaluation.sensors``): TALOS's eight pushes of section 6,
 G1's three, with section 7's friction (Coulomb 0.5 N m, viscous 0.1 N m s/rad on every joint),
@@ -35,11 +36,14 @@ end. The band (``CROSS.md`` contract 2): a joint is at rest when |qd| < v_s (the
 smoothing velocity, 0.02 rad/s) and its friction is then an unknown in [-c, c]; a sliding joint
 has the model's friction -c sign(qd). MuJoCo's frictionloss is a soft constraint whose force is
 in [-c, c] at every velocity but reaches -c sign(qd) only when sliding fast, so the script
-reports four variants: "all": every joint in the band (exactly true of the simulation); "rest":
-the band on the joints at rest and the model on the others (the true F can then fall outside
-S); "stuck": the band only on the joints whose realised friction is not saturated, the others'
-+-c known (an oracle that knows which joints stick: what velocity information could give at
-best); "distal": the feet's wrenches measured (the ankle F/T sensors), every joint in the band.
+reports five variants (``sample_sets``): "all": every joint in the band (exactly true of the
+simulation); "rest": contract 2 (the true F can then fall outside S); "signed": the band at
+rest and a one-sided band -sign(qd) [0, c] when sliding; "stuck": the band only on the joints
+whose realised friction is not saturated, the others' +-c known (an oracle that knows which
+joints stick); "distal": the feet's wrenches measured (the ankle F/T sensors), every joint in
+the band. ``--estimator`` also runs the shipped estimator with the true friction as its
+calibration on the same pushes (exact data, and realistic noise). Findings:
+docs/evaluation/sensors/BOUND.md.
 """
 
 from __future__ import annotations
@@ -319,13 +323,17 @@ def minimax_radius(fs: ForceSet, r_clean: np.ndarray, scale: float) -> float | N
     friction at the band's centre) with the band's half-widths h = (hi - lo) / 2 around it.
     The frictions mid + g and mid - g (|g| <= h) are both in the band and give the same data
     when A dF + B dW = 2 g: any estimator errs by at least R0 for one of them; an estimate
-    inside S(r) errs by at most 2 R0 (the sections of a centrally symmetric body).
+    inside S(r) errs by at most 2 R0 (the sections of a centrally symmetric body). Returns
+    inf if F is not identifiable, None if ``r_clean`` does not fit the model's equations.
     """
     half = 0.5 * (fs.hi - fs.lo)
     centred = ForceSet(A=fs.A, B=fs.B, E=fs.E, r=r_clean, lo=-half, hi=half)
-    poly = polytope(centred, scale)
-    if poly is None:
+    try:
+        poly = polytope(centred, scale)
+    except Infeasible:  # r_clean outside the model: not data without friction
         return None
+    if poly is None:
+        return math.inf
     x0 = centred.least_squares()
     return poly.max_distance(x0)
 
@@ -489,7 +497,7 @@ class Figures:
     norm_min: float | None
     norm_max: float | None
     worst: float | None
-    centre: float | None  # Chebyshev centre's error
+    centre: float | None  # the Chebyshev centre's error (not unique in a long set)
     radius: float | None  # the smallest ball holding S(r)
     ball_centre: float | None  # that ball's centre's error
     mid_friction: float | None
