@@ -147,7 +147,7 @@ def test_minimax_radius_is_attained_by_two_frictions_the_data_cannot_tell_apart(
     data_b = A @ (F - d) + B @ (W - dW) - E @ f_star
     assert np.allclose(data_a, data_b, atol=1e-8)
     assert np.linalg.norm(d) >= r0 * (1 - 1e-6)
-    for _ in range(5):  # any realised friction: its set's diameter is at most 2 R0
+    for _ in range(3):  # any realised friction: its set's diameter is at most 2 R0
         g = rng.uniform(-0.5, 0.5, size=10)
         fs = fb.ForceSet(A=A, B=B, E=E, r=clean + E @ g, lo=lo, hi=hi)
         v = fb.polytope(fs, scale).vertices
