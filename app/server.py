@@ -89,25 +89,38 @@ def scenario_names() -> dict[str, str]:
 
 
 class _History:
-    """Ring buffers for the live plots (drawing thread only); samples only when time moves
-    forward, so a paused simulation never squeezes the axis to zero width."""
+    """Ring buffers for the live plots (drawing thread only).
 
-    def __init__(self, n: int = 400):
+    A sample is kept only when simulated time has moved on by at least ``window_s / n`` since
+    the last kept one, so the n samples always span the whole window, whatever the rate the
+    frames arrive at (at 1 kHz a ring of 400 frames would be 0.4 s wide), and a paused
+    simulation never squeezes the axis to zero width. A kept sample holds each column's largest
+    value since the last kept one (every plotted value is a magnitude, a count or 0/1), so a
+    detection shorter than a sample still shows.
+    """
+
+    def __init__(self, n: int = 400, window_s: float = PLOT_WINDOW_S):
         self.t: collections.deque = collections.deque(maxlen=n)
         self.cols: dict[str, collections.deque] = {}
         self.n = n
+        self.min_step_s = window_s / n
+        self._pending: dict[str, float] = {}
 
     def push(self, t: float, values: dict[str, float]) -> None:
         if self.t and t < self.t[-1]:  # time went back (reset): start over
             self.clear()
-        if self.t and t <= self.t[-1]:  # paused or the same tick: nothing new
+        for k, v in values.items():
+            v = float(v) if np.isfinite(v) else 0.0
+            self._pending[k] = max(v, self._pending.get(k, v))
+        if self.t and t < self.t[-1] + self.min_step_s:  # paused, or too soon after the last
             return
+        values, self._pending = self._pending, {}
         self.t.append(t)
         for k, v in values.items():
             col = self.cols.get(k)
             if col is None:
                 col = self.cols[k] = collections.deque([0.0] * (len(self.t) - 1), maxlen=self.n)
-            col.append(float(v) if np.isfinite(v) else 0.0)
+            col.append(v)
         for k, col in self.cols.items():
             if k not in values:
                 col.append(0.0)
@@ -115,6 +128,7 @@ class _History:
     def clear(self) -> None:
         self.t.clear()
         self.cols.clear()
+        self._pending = {}
 
     def arrays(self, keys: list[str], window_s: float = PLOT_WINDOW_S) -> tuple[np.ndarray, ...]:
         """(t, *columns) of the last window_s seconds (zeros for unknown keys)."""

@@ -65,7 +65,16 @@ def test_a_click_from_the_default_camera_shows_a_visible_push_and_an_honest_forc
                     return None
                 return abs(f_est[-1] - f_true[-1]) / f_true[-1]
 
-            wait_until(lambda: (e := plot_error()) is not None and e <= 0.1, 120)
+            def steady_samples():
+                t, f_true, _ = (np.asarray(a) for a in app._plot_force.data)
+                holding = np.flatnonzero(f_true > 0.5 * max(1.0, f_true.max(initial=0.0)))
+                return int(np.sum(t[holding] >= t[holding[0]] + 0.05)) if holding.size else 0
+
+            # the plot keeps a sample every 25 ms of simulated time: wait for a few of the hold
+            wait_until(
+                lambda: (e := plot_error()) is not None and e <= 0.1 and steady_samples() >= 3,
+                120,
+            )
             t, f_true, f_est = (np.asarray(a) for a in app._plot_force.data)
             page.screenshot(path=os.path.join(ARTIFACTS, "test_app_browser.png"), timeout=300e3)
             browser.close()
