@@ -489,3 +489,50 @@ def test_rank_deficit_is_never_zero_where_the_data_leave_a_same_segment_pair_ope
             ambiguous += 1
             assert est.rank_deficit > 0, (i, est.message)
     assert ambiguous >= 12
+
+
+def test_a_g1_pelvis_push_is_found_from_exact_joint_torques_but_a_hip_push_nearly_explains_it(
+    g1_none,
+):
+    # G1 on both feet, no F/T: a push on the pelvis is isolated exactly from exact joint
+    # torques, yet a push at some point of a hip pitch link, with other foot wrenches, leaves
+    # a residual of a fraction of a newton metre: below the joints' static friction (0.5 N m
+    # in section 7) and the torque noise, which is why under real sensors the estimator can
+    # only give a best guess there (docs/evaluation/sensors/README.md). Not unidentifiable as
+    # TALOS's thigh is (there the second point reproduces tau to rounding), but close.
+    robot = g1_none
+    q = robot.standing_configuration()
+    data = robot.model.createData()
+    sampler = SurfaceSampler(robot, max_angle_deg=60.0)
+    sampler.set_configuration(q)
+    rng = np.random.default_rng(5)
+
+    def hull(x):
+        return {p.link for p in robot.collision.pieces if p.joint_id == robot.link_joint_id(x)}
+
+    feet = [sampler.sample(rng, links=hull(x), force_range=(150, 200)) for x in robot.feet]
+    for c in feet:
+        c.end_effector = True
+    push = sampler.sample(rng, links={"pelvis_contour_link"})
+    tau = generalized_force(robot, data, q, [*feet, push])
+    iso = StaticIsolator(robot, EstimatorConfig(method="jt", known_contacts=robot.feet, **EXACT))
+    est = iso(q, tau)
+    (found,) = [c for c in est.contacts if c.kind != "end_effector"]
+    assert found.isolated and not est.ambiguous and est.rank_deficit == 0
+    assert robot.link_joint_id(found.link) == push.joint_id
+    assert np.linalg.norm(found.point_world - push.point_world) < 1e-6
+    # the best of 200 points on the right hip pitch link: force and both foot wrenches fitted
+    pin.computeJointJacobians(robot.model, data, q)
+
+    def jac(joint_id):
+        return pin.getJointJacobian(robot.model, data, joint_id, pin.ReferenceFrame.WORLD)
+
+    feet_t = np.hstack([jac(c.joint_id).T for c in feet])
+    best = np.inf
+    for _ in range(200):
+        other = sampler.sample(rng, links={"right_hip_pitch_link"})
+        force_map = np.vstack([np.eye(3), pin.skew(other.point_world)])
+        a = np.hstack([feet_t, jac(other.joint_id).T @ force_map])
+        x = np.linalg.lstsq(a, tau, rcond=None)[0]
+        best = min(best, float(np.linalg.norm(tau - a @ x)))
+    assert 1e-6 < best < 0.5  # not exact, but under the friction level [N m]
