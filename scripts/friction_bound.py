@@ -758,9 +758,18 @@ def main(argv=None) -> int:
         help="also run the shipped estimator with the true friction (exact data, noise)",
     )
     args = ap.parse_args(argv)
+    if args.samples < 1:
+        ap.error(f"--samples must be at least 1, got {args.samples}")
     if args.load:
-        with open(args.load) as fh:
-            saved = json.load(fh)
+        try:
+            with open(args.load) as fh:
+                saved = json.load(fh)
+        except (OSError, json.JSONDecodeError) as exc:
+            ap.error(f"--load {args.load}: {exc}")
+        if not isinstance(saved, dict) or "samples" not in saved or "estimator" not in saved:
+            ap.error(
+                f"--load {args.load}: not a --json file of this script (keys samples, estimator)"
+            )
         print(table(args.robot, saved["samples"], section7_pushes(args.robot)))
         if saved["estimator"]:
             print()
@@ -772,7 +781,15 @@ def main(argv=None) -> int:
     feet = sensors.TALOS_FEET if args.robot == "talos" else sensors.G1_FEET
     model = load_robot(args.robot, sensors="none")
     pushes = section7_pushes(args.robot)
-    chosen = [int(x) for x in args.pushes.split(",")] if args.pushes else range(len(pushes))
+    chosen = range(len(pushes))
+    if args.pushes:
+        try:
+            chosen = [int(x) for x in args.pushes.split(",")]
+        except ValueError:
+            ap.error(f"--pushes: comma-separated integers, got {args.pushes!r}")
+        bad = [i for i in chosen if not 0 <= i < len(pushes)]
+        if bad:
+            ap.error(f"--pushes: {bad} out of range; {args.robot} has pushes 0..{len(pushes) - 1}")
     rows = []
     for i in chosen:
         push = pushes[i]
