@@ -80,6 +80,8 @@ def _check_config(robot: RobotModel, config: EstimatorConfig) -> None:
         isinstance(w, (int, float, np.floating, np.integer)) and math.isfinite(w) and w >= 0
     ):
         raise EstimatorError(f"isolation_window must be a finite number of seconds >= 0, got {w!r}")
+    if not isinstance(config.deepen_chi2, (bool, np.bool_)):
+        raise EstimatorError(f"deepen_chi2 must be True or False, got {config.deepen_chi2!r}")
     if not isinstance(config.stiction_band, (bool, np.bool_)):
         raise EstimatorError(f"stiction_band must be True or False, got {config.stiction_band!r}")
     if config.stiction_band and config.calibration is None:
@@ -163,10 +165,15 @@ class _Analyser:
             return iso.joint_torque_path(tau_res, rows, joints, *args, **kw)
         n = len(self.window) if self.window is not None else 1
         scale = 1.0 / row_sigma_isolation(sigma, n, self.row_bias)
-        with weighted_rows(iso, scale, self.weighted):
-            res = iso.joint_torque_path(
-                tau_res * (scale if self.weighted else 1.0), rows, joints, *args, **kw
-            )
+        if self.config.deepen_chi2:  # the search's quiet-child rule in units of noise
+            iso.deepen_sigma = np.ones_like(scale) if self.weighted else 1.0 / scale
+        try:
+            with weighted_rows(iso, scale, self.weighted):
+                res = iso.joint_torque_path(
+                    tau_res * (scale if self.weighted else 1.0), rows, joints, *args, **kw
+                )
+        finally:
+            iso.deepen_sigma = None
         band = self.band
         # with the band: the noise alone (the band is the friction), on the plain rows
         sigma_n = None if band is None else row_sigma_isolation(sigma, n, np.zeros_like(sigma))
@@ -636,6 +643,7 @@ class Estimator:
             or cfg.isolation_window > 0
             or cfg.best_guess_chi2
             or cfg.stiction_band
+            or cfg.deepen_chi2
         )
         # each row's noise: measured by the NoiseTracker (adaptive thresholds), else the floor
         a.row_sigma = a.sigma_floor.copy() if on else None

@@ -132,6 +132,11 @@ class EstimatorConfig:
             small centring prior) and, with ``best_guess_chi2``, best guesses compare bodies
             by the misfit beyond the bands plus an Occam term (``estimator.stiction``). False
             = least squares as before.
+        deepen_chi2: streaming only: the search also moves a contact from the body of the
+            last joint over threshold into a quiet child body when the child's fit has a
+            chi-square (residual in units of noise) lower by ``estimator.weighting.CHI2_MARGIN``
+            (a quiet joint's torque can be many sigma and still below threshold). False = the
+            plain-residual rule alone (half the residual, or a lower rank deficit).
     """
 
     dt: float = 1e-3
@@ -183,6 +188,8 @@ class EstimatorConfig:
     noise_alarm_decimation: int = 20
     # (session 10, static friction as a bounded unknown: off keeps exact results)
     stiction_band: bool = False
+    # (session 11, the quiet child in units of noise: off keeps exact results)
+    deepen_chi2: bool = False
 
 
 @dataclass(kw_only=True)

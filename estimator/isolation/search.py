@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..types import ContactEstimate
+from ..weighting import CHI2_MARGIN
 from .identification import wrench_about
 from .linalg import GRAM_MIN_TOL, determined_blocks, lstsq_rank, solve_normal
 
@@ -147,6 +148,10 @@ class Candidate:
 
 class HypothesisSearch:
     """Contact hypotheses from generalized forces (a mixin of ``Isolator``)."""
+
+    # (nv,) each row's noise [N, N m] for ``_deepen``'s chi-square rule (the rows of tau as
+    # given: ones when the rows are weighted already); None = off (``deepen_chi2``)
+    deepen_sigma: np.ndarray | None = None
 
     def joint_torque_path(
         self,
@@ -779,8 +784,17 @@ class HypothesisSearch:
         joint row then takes part in the fit) and may remove the deficit. Where the parent
         explained the data as well as the child does, both are explanations: the parent is
         returned as the child's rival (``moved``).
+
+        With ``deepen_sigma`` (``EstimatorConfig.deepen_chi2``) the child is also better when
+        its chi-square (the weighted least-squares residual in units of each row's noise) is
+        lower than the parent's by ``CHI2_MARGIN``: both hypotheses have six unknowns, so this
+        is a likelihood ratio. A quiet joint's torque can be many sigma and still under its
+        threshold (8 sigma), while the plain residual norm is the noise of every other row
+        (the base rows' newtons): there the plain rule never moves the contact.
         """
         taken = {c.joint for c in cands}
+        inv = None if self.deepen_sigma is None else 1.0 / self.deepen_sigma[rows]
+        chi2_parent = None
         moved = []  # (child, parent, the parent's wrench) where the parent explained as well
         improved = True
         while improved:
@@ -808,13 +822,19 @@ class HypothesisSearch:
                     # with a residual that only the child explains (the quiet joint's row)
                     lower = d < deficit and f.keeps_residual_of(fit)
                     tighter = d <= deficit and AS_WELL * f.resid_norm < fit.resid_norm
+                    by_chi2 = False  # the parent is then rejected, not a rival
+                    if inv is not None and not (lower or tighter) and d <= deficit:
+                        if chi2_parent is None:
+                            chi2_parent = self._chi2(cands, rows, tau_rows, inv)
+                        chi2_child = self._chi2(trial, rows, tau_rows, inv)
+                        tighter = by_chi2 = chi2_child + CHI2_MARGIN < chi2_parent
                     if f.over == 0 and (lower or tighter):
                         key = (d, f.lever, f.resid_norm)
                         if best is None or key < best[0]:
-                            best = (key, f, trial, c.joint, child)
+                            best = (key, f, trial, c.joint, child, by_chi2)
             if best is not None:
-                _, new_fit, cands, old, new = best
-                if fit.keeps_residual_of(new_fit):
+                _, new_fit, cands, old, new, by_chi2 = best
+                if not by_chi2 and fit.keeps_residual_of(new_fit):
                     # the parent explained the data as well (with a rank deficit): a rival
                     k = [c.joint for c in cands].index(new)
                     moved.append((new, old, fit.w[6 * k : 6 * k + 6]))
@@ -822,7 +842,18 @@ class HypothesisSearch:
                 taken.discard(old)
                 taken.add(new)
                 improved = True
+                chi2_parent = None
         return fit, cands, moved
+
+    def _chi2(self, cands, rows, tau_rows: np.ndarray, inv: np.ndarray) -> float:
+        """Chi-square of the hypothesis ``cands`` (a 6D wrench on each body): the weighted
+        least-squares residual sum((r_k / sigma_k)^2), ``inv`` = 1 / sigma on ``rows``."""
+        a = np.concatenate([self.jacobian_world(c.joint)[:, rows] for c in cands]).T
+        a = a * inv[:, None]
+        b = tau_rows * inv
+        w = np.linalg.lstsq(a, b, rcond=None)[0]
+        r = b - a @ w
+        return float(r @ r)
 
     def _ancestors(self, joint: int) -> list[int]:
         out = []

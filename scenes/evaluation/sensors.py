@@ -16,7 +16,8 @@ them, set to the identified joints' median), plus the base-twist filter
 base-twist rows add white noise 1e-3 (m/s, rad/s) on the base twist. Since session 9 'after'
 also isolates from the residual averaged over the push (``EstimatorConfig.isolation_window``) and
 re-chooses best guesses by chi-square (``best_guess_chi2``): ``AFTER_ISOLATION`` (since
-session 10 with a 10 ms window instead of 50 ms). 'jt_band' is 'after' with static friction as a
+session 10 with a 10 ms window instead of 50 ms; since session 11 moving a contact into a quiet
+child body by chi-square, ``deepen_chi2``). 'jt_band' is 'after' with static friction as a
 bounded unknown (``EstimatorConfig.stiction_band``, ``estimator.stiction``).
 
 Layout "distal" (TALOS's real sensors: F/T at ankles and wrists, joint torques elsewhere,
@@ -50,7 +51,9 @@ NOISY_SENSORS = {"adaptive_thresholds": True, "threshold_sigma": 8.0, "wrench_fi
 # what 'after' adds to the calibration on the joint-torque path (estimator.weighting); the
 # window was 0.05 s in session 9: 0.01 s is better on every torso and pelvis push (session 10,
 # docs/evaluation/sensors/README.md: a long mean mixes residuals of a swaying robot)
-AFTER_ISOLATION = {"isolation_window": 0.01, "best_guess_chi2": True}
+# since session 11 also the search's quiet-child rule in units of noise (deepen_chi2: G1's elbow
+# push, whose shoulder-yaw torque is ~3 sigma and under threshold; the same README)
+AFTER_ISOLATION = {"isolation_window": 0.01, "best_guess_chi2": True, "deepen_chi2": True}
 # the friction band (estimator.stiction), measured on the jt path as its own variant 'jt_band'
 # ('after' plus the band); not in 'after': it did not help
 BAND = {"stiction_band": True}
@@ -81,7 +84,9 @@ NOTE = (
     f"{AFTER_ISOLATION['isolation_window']:g}` s since session 10, 0.05 s before; restarted "
     "when a row leaves the mean by more "
     "than 8 sigma of its noise) and gives a best guess to the rival body with the smallest "
-    "residual in units of noise (`best_guess_chi2`; a guess stays a guess); 'calibrated' is the "
+    "residual in units of noise (`best_guess_chi2`; a guess stays a guess) and, since session "
+    "11, moves a contact into a quiet child body when that lowers the chi-square by 9 "
+    "(`deepen_chi2`); 'calibrated' is the "
     "calibration alone (session 8's 'after'); 'band' is 'after' with the friction band "
     "(`stiction_band`: the friction of each joint at rest an unknown in [-c, c]). 'silent "
     "failures' are the scored ticks reported isolated but on a wrong body or off by more than "
