@@ -790,7 +790,9 @@ class HypothesisSearch:
         lower than the parent's by ``CHI2_MARGIN``: both hypotheses have six unknowns, so this
         is a likelihood ratio. A quiet joint's torque can be many sigma and still under its
         threshold (8 sigma), while the plain residual norm is the noise of every other row
-        (the base rows' newtons): there the plain rule never moves the contact.
+        (the base rows' newtons): there the plain rule never moves the contact. A parent that
+        the plain rule finds as good stays the child's rival (the contact is then a guess):
+        the move changes the body, not what the data are said to determine.
         """
         taken = {c.joint for c in cands}
         inv = None if self.deepen_sigma is None else 1.0 / self.deepen_sigma[rows]
@@ -822,19 +824,18 @@ class HypothesisSearch:
                     # with a residual that only the child explains (the quiet joint's row)
                     lower = d < deficit and f.keeps_residual_of(fit)
                     tighter = d <= deficit and AS_WELL * f.resid_norm < fit.resid_norm
-                    by_chi2 = False  # the parent is then rejected, not a rival
                     if inv is not None and not (lower or tighter) and d <= deficit:
                         if chi2_parent is None:
                             chi2_parent = self._chi2(cands, rows, tau_rows, inv)
                         chi2_child = self._chi2(trial, rows, tau_rows, inv)
-                        tighter = by_chi2 = chi2_child + CHI2_MARGIN < chi2_parent
+                        tighter = chi2_child + CHI2_MARGIN < chi2_parent
                     if f.over == 0 and (lower or tighter):
                         key = (d, f.lever, f.resid_norm)
                         if best is None or key < best[0]:
-                            best = (key, f, trial, c.joint, child, by_chi2)
+                            best = (key, f, trial, c.joint, child)
             if best is not None:
-                _, new_fit, cands, old, new, by_chi2 = best
-                if not by_chi2 and fit.keeps_residual_of(new_fit):
+                _, new_fit, cands, old, new = best
+                if fit.keeps_residual_of(new_fit):
                     # the parent explained the data as well (with a rank deficit): a rival
                     k = [c.joint for c in cands].index(new)
                     moved.append((new, old, fit.w[6 * k : 6 * k + 6]))
