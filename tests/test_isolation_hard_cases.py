@@ -339,14 +339,10 @@ def test_screening_fits_equal_the_full_least_squares_fits(talos_none):
         assert abs(f.resid_norm - full.resid_norm) <= 1e-9 * max(1.0, np.linalg.norm(tau))
 
 
-@pytest.mark.parametrize("link", ["leg_left_3_link", "leg_left_4_link"])
-def test_a_planted_leg_push_is_unidentifiable_from_joint_torques_and_found_with_ankle_ft(link):
-    # standing on both feet, no F/T: on the pushed leg the hip rows repeat the base rows (the
-    # same subtree wrench), so the knee and ankle rows are all that is left to tell the foot's
-    # 6 unknowns from the push's 3: a push at ANOTHER point of the link, with other foot
-    # wrenches, gives the same joint torques (to rounding). With the ankle F/T sensors
-    # (layout distal) the foot wrenches are measured and the push is located exactly.
-    robot = load_robot("talos", sensors="none")
+def _standing_on_both_feet(robot, foot_force: tuple[float, float]):
+    """(q, data, sampler, rng, feet): the standing configuration, a surface sampler set to it
+    (pushes within 60 deg of the inward normal), a seeded rng and a load on each foot's hull
+    (``end_effector`` contacts, |f| in ``foot_force``)."""
     q = robot.standing_configuration()
     data = robot.model.createData()
     sampler = SurfaceSampler(robot, max_angle_deg=60.0)
@@ -356,9 +352,21 @@ def test_a_planted_leg_push_is_unidentifiable_from_joint_torques_and_found_with_
     def hull(x):
         return {p.link for p in robot.collision.pieces if p.joint_id == robot.link_joint_id(x)}
 
-    feet = [sampler.sample(rng, links=hull(x), force_range=(300, 400)) for x in robot.feet]
+    feet = [sampler.sample(rng, links=hull(x), force_range=foot_force) for x in robot.feet]
     for c in feet:
         c.end_effector = True
+    return q, data, sampler, rng, feet
+
+
+@pytest.mark.parametrize("link", ["leg_left_3_link", "leg_left_4_link"])
+def test_a_planted_leg_push_is_unidentifiable_from_joint_torques_and_found_with_ankle_ft(link):
+    # standing on both feet, no F/T: on the pushed leg the hip rows repeat the base rows (the
+    # same subtree wrench), so the knee and ankle rows are all that is left to tell the foot's
+    # 6 unknowns from the push's 3: a push at ANOTHER point of the link, with other foot
+    # wrenches, gives the same joint torques (to rounding). With the ankle F/T sensors
+    # (layout distal) the foot wrenches are measured and the push is located exactly.
+    robot = load_robot("talos", sensors="none")
+    q, data, sampler, rng, feet = _standing_on_both_feet(robot, (300, 400))
     first = sampler.sample(rng, links={link})
     second = sampler.sample(rng, links={link})
     while np.linalg.norm(second.point_world - first.point_world) < 0.05:
@@ -501,18 +509,7 @@ def test_a_g1_pelvis_push_is_found_from_exact_joint_torques_but_a_hip_push_nearl
     # only give a best guess there (docs/evaluation/sensors/README.md). Not unidentifiable as
     # TALOS's thigh is (there the second point reproduces tau to rounding), but close.
     robot = g1_none
-    q = robot.standing_configuration()
-    data = robot.model.createData()
-    sampler = SurfaceSampler(robot, max_angle_deg=60.0)
-    sampler.set_configuration(q)
-    rng = np.random.default_rng(5)
-
-    def hull(x):
-        return {p.link for p in robot.collision.pieces if p.joint_id == robot.link_joint_id(x)}
-
-    feet = [sampler.sample(rng, links=hull(x), force_range=(150, 200)) for x in robot.feet]
-    for c in feet:
-        c.end_effector = True
+    q, data, sampler, rng, feet = _standing_on_both_feet(robot, (150, 200))
     push = sampler.sample(rng, links={"pelvis_contour_link"})
     tau = generalized_force(robot, data, q, [*feet, push])
     iso = StaticIsolator(robot, EstimatorConfig(method="jt", known_contacts=robot.feet, **EXACT))
